@@ -1,0 +1,26 @@
+# The two commands of the README:  `make book` (whole book at paper scale)  and  `make test`.
+# Both create the virtual environment .venv from the exact pins on first use.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: book test env clean
+
+env: $(STAMP)
+
+$(STAMP): environment-requirements.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --upgrade-strategy only-if-needed -r environment-requirements.txt
+	$(PY) -m pip install --no-deps --no-build-isolation -e .
+	$(PY) -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (kkl-fdi)"
+	touch $(STAMP)
+
+book: $(STAMP)
+	$(PY) tools/build_book.py
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+clean:
+	rm -rf _build

@@ -1,0 +1,138 @@
+"""Artefact paths, configuration hashing, atomic saves and safe loads.
+
+Every artefact is a folder or file that records its configuration (and a hash of it). Writes go to
+a temporary name in the same folder and are moved into place with ``os.replace``, so a killed run
+never leaves a file that loads as if complete.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+#: Which notebook (or command) makes each artefact, for the error raised when one is missing.
+MAKERS = {
+    "setup": "notebooks/01_model.ipynb",
+    "dataset": "notebooks/02_data.ipynb (or `kkl-fdi data`)",
+    "observer": "notebooks/03_observer.ipynb (or `kkl-fdi train`)",
+}
+
+
+class MissingArtifactError(FileNotFoundError):
+    """An artefact is missing; the message names what makes it."""
+
+
+def artifacts_dir(path=None) -> Path:
+    """Where artefacts live: ``path`` if given, else $KKL_FDI_ARTIFACTS, else ``<repo>/_build/artifacts``
+    (the repository holding this package, found from the package's location), else ~/.kkl-fdi."""
+    if path is not None:
+        return Path(path).expanduser().resolve()
+    env = os.environ.get("KKL_FDI_ARTIFACTS")
+    if env:
+        return Path(env).expanduser().resolve()
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / "_toc.yml").exists() and (parent / "src" / "kkl_fdi").is_dir():
+            return parent / "_build" / "artifacts"
+    return Path.home() / ".kkl-fdi"
+
+
+def config_hash(config: dict) -> str:
+    """A short, stable hash of a JSON-able configuration."""
+    blob = json.dumps(config, sort_keys=True, default=float).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def diff_keys(expected: dict, found: dict, prefix: str = "") -> list[str]:
+    """Keys (dotted) whose values differ between two configurations; keys absent on one side count."""
+    out = []
+    for k in sorted(set(expected) | set(found)):
+        a, b = expected.get(k, "<missing>"), found.get(k, "<missing>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += diff_keys(a, b, prefix + k + ".")
+        elif _norm(a) != _norm(b):
+            out.append(f"{prefix}{k} (expected {a!r}, found {b!r})")
+    return out
+
+
+def _norm(v):
+    return json.loads(json.dumps(v, default=float))
+
+
+def check_config(expected: dict | None, found: dict, what: str) -> None:
+    """Raise ``ValueError`` naming the differing keys when ``expected`` is not a sub-config of ``found``."""
+    if not expected:
+        return
+    sub = {k: found.get(k, "<missing>") for k in expected}
+    bad = diff_keys(expected, sub)
+    if bad:
+        raise ValueError(f"{what}: configuration differs from the one asked for in: " + "; ".join(bad))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, default=float) + "\n").encode())
+
+
+def atomic_save_npz(path: Path, **arrays) -> None:
+    import io
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def atomic_dir(final: Path):
+    """Context manager: build a folder under a temporary name, then move it into place whole."""
+    return _AtomicDir(Path(final))
+
+
+class _AtomicDir:
+    def __init__(self, final: Path):
+        self.final = final
+
+    def __enter__(self) -> Path:
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = Path(tempfile.mkdtemp(dir=self.final.parent, prefix="." + self.final.name + "."))
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        old = None
+        if self.final.exists():
+            old = self.final.with_name("." + self.final.name + ".old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(self.final, old)
+        os.replace(self.tmp, self.final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return False
+
+
+def require(path: Path, kind: str) -> Path:
+    """Return ``path`` if it exists, else raise :class:`MissingArtifactError` naming its maker."""
+    path = Path(path)
+    if not path.exists():
+        raise MissingArtifactError(f"{kind} artefact not found at {path}; run {MAKERS.get(kind, kind)} first")
+    return path

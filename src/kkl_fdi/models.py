@@ -1,0 +1,193 @@
+"""The learned maps T_θ: x → z and T*_η: z → x of the NN-KKL observer (eq. (observer_estimate)).
+
+Two variants share one interface (``forward`` maps physical units to physical units, so Lipschitz
+constants and the PDE residual are those of the maps the observer uses):
+
+* ``paper`` — the recipe the paper describes: MLPs on standardised inputs and outputs that learn
+  the unwrapped angles x ∈ ℝ^{n_x} from z, and z from x.
+* ``geometry`` — for phase oscillators, where the state lives on a torus. Two facts are built in:
+  (i) a measured phase x_i enters z through the linear term x_i g_i, g_i = (−A)^{-1}B e_i, and a
+  common shift c of all phases moves z by c Σ_i g_i; (ii) an unmeasured phase is observable only
+  modulo 2π. So T(x) = Σ_i x_i g_i + N_θ(sin, cos of x_j − x_ref), and T*(z) first removes the
+  read-out levels ℓ_i(z) (ℓ_i(g_j) = δ_ij), feeds the shift-invariant remainder plus sin/cos of the
+  measured phase differences to an MLP, and returns x̂_i = ℓ_i(z) + d_i for measured phases and
+  x̂_j = ℓ_ref(z) + atan2(s_j, c_j) for unmeasured ones.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+VARIANTS = ("paper", "geometry")
+
+
+def mlp(n_in: int, n_out: int, hidden: int = 250, layers: int = 3) -> nn.Sequential:
+    """``layers`` hidden layers of ``hidden`` ReLU units (the paper: 3 × 250)."""
+    mods, d = [], n_in
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden), nn.ReLU()]
+        d = hidden
+    mods.append(nn.Linear(d, n_out))
+    return nn.Sequential(*mods)
+
+
+def _buf(module: nn.Module, name: str, value) -> None:
+    module.register_buffer(name, torch.as_tensor(np.asarray(value), dtype=torch.float32))
+
+
+class _Base(nn.Module):
+    def __init__(self, n_x, n_y, n_z, measured, hidden, layers):
+        super().__init__()
+        self.n_x, self.n_y, self.n_z = n_x, n_y, n_z
+        self.measured = list(measured)
+        self.unmeasured = [j for j in range(n_x) if j not in self.measured]
+        self.hidden, self.layers = hidden, layers
+
+
+# ------------------------------------------------------------------------------------- paper
+class PaperT(_Base):
+    """T_θ(x) = σ_z · MLP((x − μ_x)/σ_x) + μ_z."""
+
+    def __init__(self, n_x, n_y, n_z, measured, stats, hidden=250, layers=3):
+        super().__init__(n_x, n_y, n_z, measured, hidden, layers)
+        self.net = mlp(n_x, n_z, hidden, layers)
+        for k in ("x_mean", "x_std", "z_mean", "z_std"):
+            _buf(self, k, stats[k])
+
+    def forward(self, x):
+        return self.net((x - self.x_mean) / self.x_std) * self.z_std + self.z_mean
+
+    def loss(self, x, z):
+        return (((self(x) - z) / self.z_std) ** 2).mean()
+
+
+class PaperTStar(_Base):
+    """T*_η(z) = σ_x · MLP((z − μ_z)/σ_z) + μ_x (unwrapped angles)."""
+
+    def __init__(self, n_x, n_y, n_z, measured, stats, hidden=250, layers=3):
+        super().__init__(n_x, n_y, n_z, measured, hidden, layers)
+        self.net = mlp(n_z, n_x, hidden, layers)
+        for k in ("x_mean", "x_std", "z_mean", "z_std"):
+            _buf(self, k, stats[k])
+
+    def forward(self, z):
+        return self.net((z - self.z_mean) / self.z_std) * self.x_std + self.x_mean
+
+    def loss(self, x, z):
+        return (((self(z) - x) / self.x_std) ** 2).mean()
+
+
+# ---------------------------------------------------------------------------------- geometry
+class _GeoCommon(_Base):
+    """Holds g_i (as a matrix G, n_y × n_z) and the read-out weights of ℓ_i(z)."""
+
+    def __init__(self, n_x, n_y, n_z, measured, G, readout, hidden, layers):
+        super().__init__(n_x, n_y, n_z, measured, hidden, layers)
+        _buf(self, "G", G)              # rows g_i
+        _buf(self, "readout", readout)  # (m,)
+        self.m = n_z // n_y
+        self.ref = 0                    # index within measured used as phase reference
+
+    def levels(self, z):
+        """ℓ_i(z) = Σ_k w_k z[k n_y + i], shape (..., n_y)."""
+        zr = z.reshape(*z.shape[:-1], self.m, self.n_y)
+        return (zr * self.readout[:, None]).sum(-2)
+
+    def shift_free(self, z):
+        """z − Σ_i ℓ_i(z) g_i: invariant to 2π shifts of measured phases and to common shifts."""
+        return z - self.levels(z) @ self.G
+
+    def embed_x(self, x):
+        """sin, cos of x_j − x_ref for j ≠ ref: a function on the torus modulo common shifts."""
+        r = self.measured[self.ref]
+        idx = [j for j in range(self.n_x) if j != r]
+        d = x[..., idx] - x[..., r:r + 1]
+        return torch.cat([torch.sin(d), torch.cos(d)], -1)
+
+
+class GeoT(_GeoCommon):
+    """T_θ(x) = Σ_i x_i g_i + σ·N_θ(embed(x)) + μ."""
+
+    def __init__(self, n_x, n_y, n_z, measured, stats, G, readout, hidden=250, layers=3):
+        super().__init__(n_x, n_y, n_z, measured, G, readout, hidden, layers)
+        self.net = mlp(2 * (n_x - 1), n_z, hidden, layers)
+        _buf(self, "p_mean", stats["p_mean"])
+        _buf(self, "p_std", stats["p_std"])
+
+    def linear_part(self, x):
+        return x[..., self.measured] @ self.G
+
+    def forward(self, x):
+        return self.linear_part(x) + self.net(self.embed_x(x)) * self.p_std + self.p_mean
+
+    def loss(self, x, z):
+        target = (z - self.linear_part(x) - self.p_mean) / self.p_std
+        return ((self.net(self.embed_x(x)) - target) ** 2).mean()
+
+
+class GeoTStar(_GeoCommon):
+    """T*_η(z): measured x̂_i = ℓ_i(z) + d_i, unmeasured x̂_j = ℓ_ref(z) + atan2(s_j, c_j)."""
+
+    def __init__(self, n_x, n_y, n_z, measured, stats, G, readout, hidden=250, layers=3):
+        super().__init__(n_x, n_y, n_z, measured, G, readout, hidden, layers)
+        n_un = n_x - n_y
+        self.net = mlp(n_z + 2 * (n_y - 1), n_y + 2 * n_un, hidden, layers)
+        for k in ("q_mean", "q_std", "d_mean", "d_std"):
+            _buf(self, k, stats[k])
+
+    def features(self, z):
+        lev = self.levels(z)
+        q = (self.shift_free(z) - self.q_mean) / self.q_std
+        others = [i for i in range(self.n_y) if i != self.ref]
+        dl = lev[..., others] - lev[..., self.ref:self.ref + 1]
+        return torch.cat([q, torch.sin(dl), torch.cos(dl)], -1), lev
+
+    def raw(self, z):
+        feats, lev = self.features(z)
+        out = self.net(feats)
+        d = out[..., :self.n_y]
+        sc = out[..., self.n_y:].reshape(*out.shape[:-1], self.n_x - self.n_y, 2)
+        return d, sc, lev
+
+    def forward(self, z):
+        d, sc, lev = self.raw(z)
+        x = torch.empty(*z.shape[:-1], self.n_x, dtype=z.dtype, device=z.device)
+        x[..., self.measured] = lev + d * self.d_std + self.d_mean
+        x[..., self.unmeasured] = lev[..., self.ref:self.ref + 1] + torch.atan2(sc[..., 0], sc[..., 1])
+        return x
+
+    def loss(self, x, z):
+        d, sc, lev = self.raw(z)
+        d_t = (x[..., self.measured] - lev - self.d_mean) / self.d_std
+        rel = x[..., self.unmeasured] - lev[..., self.ref:self.ref + 1]
+        sc_t = torch.stack([torch.sin(rel), torch.cos(rel)], -1)
+        return ((d - d_t) ** 2).mean() + ((sc - sc_t) ** 2).mean()
+
+
+def fit_stats(variant: str, x: np.ndarray, z: np.ndarray, design, measured) -> dict:
+    """Standardisation statistics from training pairs (x, z), for the chosen variant."""
+    eps = 1e-8
+    if variant == "paper":
+        return {"x_mean": x.mean(0), "x_std": x.std(0) + eps, "z_mean": z.mean(0), "z_std": z.std(0) + eps}
+    G = design.shift_vectors()
+    w = design.readout_weights()
+    zr = z.reshape(len(z), design.m, design.n_y)
+    lev = (zr * w[:, None]).sum(1)
+    p = z - x[:, measured] @ G
+    q = z - lev @ G
+    d = x[:, measured] - lev
+    return {"p_mean": p.mean(0), "p_std": p.std(0) + eps, "q_mean": q.mean(0), "q_std": q.std(0) + eps,
+            "d_mean": d.mean(0), "d_std": d.std(0) + eps}
+
+
+def build_maps(variant: str, n_x, n_y, n_z, measured, stats, design, hidden=250, layers=3):
+    """(T_θ, T*_η) for a variant; ``stats`` from :func:`fit_stats`."""
+    if variant == "paper":
+        return (PaperT(n_x, n_y, n_z, measured, stats, hidden, layers),
+                PaperTStar(n_x, n_y, n_z, measured, stats, hidden, layers))
+    if variant == "geometry":
+        G, w = design.shift_vectors(), design.readout_weights()
+        return (GeoT(n_x, n_y, n_z, measured, stats, G, w, hidden, layers),
+                GeoTStar(n_x, n_y, n_z, measured, stats, G, w, hidden, layers))
+    raise ValueError(f"variant: unknown observer variant {variant!r}; choose one of {VARIANTS}")

@@ -1,0 +1,190 @@
+"""The NN-KKL observer of eq. (observer): ż = Az + By, x̂ = T*_η(ẑ), ŷ = h(x̂).
+
+:class:`KKLObserver` runs on a whole record (vectorised: the filter by ``scipy.signal.lfilter``,
+T* on all samples at once) or step by step (:meth:`KKLObserver.online`); both use the same exact
+first-order-hold discretisation and give the same numbers. ``save``/``load`` store the weights
+with ``torch.save`` (loaded with ``weights_only=True``) and a JSON configuration.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .artifacts import (atomic_dir, atomic_write_json, check_config, config_hash, require)
+from .data import system_and_design
+from .models import VARIANTS, build_maps
+from .utils import wrap
+
+NAN_POLICIES = ("hold", "skip")
+
+
+def uniform_dt(t, rtol: float = 1e-6) -> float:
+    """The sample spacing of a uniform grid ``t`` (dt comes from the data)."""
+    t = np.asarray(t, dtype=np.float64)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError("t: need a 1-D time grid with at least 2 samples")
+    d = np.diff(t)
+    if np.any(d <= 0):
+        raise ValueError("t: must be strictly increasing")
+    dt = float(np.mean(d))
+    if np.max(np.abs(d - dt)) > rtol * max(dt, 1e-300) + 1e-12:
+        raise ValueError(f"t: samples must be equally spaced (spacing varies by {np.ptp(d):.3g} s)")
+    return dt
+
+
+@dataclass
+class Estimate:
+    t: np.ndarray
+    z: np.ndarray
+    x_hat: np.ndarray
+    y_hat: np.ndarray
+
+
+class KKLObserver:
+    """An NN-KKL observer: a design (A, B), a system (for h) and the learned maps (T_θ, T*_η)."""
+
+    def __init__(self, system, design, variant: str, T, Tstar, meta: dict | None = None):
+        if variant not in VARIANTS:
+            raise ValueError(f"variant: unknown observer variant {variant!r}; choose one of {VARIANTS}")
+        self.system, self.design, self.variant = system, design, variant
+        self.T, self.Tstar = T.eval(), Tstar.eval()
+        self.meta = dict(meta or {})
+
+    # --------------------------------------------------------------------------- config
+    def config(self) -> dict:
+        return {"system": self.system.config, "design": self.design.config(), "variant": self.variant,
+                "hidden": self.Tstar.hidden, "layers": self.Tstar.layers,
+                "dt": self.meta.get("dt"), "training": self.meta.get("training", {})}
+
+    # --------------------------------------------------------------------------- maps
+    @torch.no_grad()
+    def tstar(self, z: np.ndarray) -> np.ndarray:
+        """x̂ = T*_η(z) for an array (..., n_z)."""
+        zt = torch.as_tensor(np.asarray(z), dtype=torch.float32)
+        return self.Tstar(zt).double().numpy()
+
+    @torch.no_grad()
+    def t_map(self, x: np.ndarray) -> np.ndarray:
+        """ẑ = T_θ(x) for an array (..., n_x)."""
+        return self.T(torch.as_tensor(np.asarray(x), dtype=torch.float32)).double().numpy()
+
+    # --------------------------------------------------------------------------- whole record
+    def estimate(self, t, y, z0="steady") -> Estimate:
+        """Run the observer on a record y (..., T, n_y) sampled on t; returns z, x̂ and ŷ."""
+        y = np.asarray(y, dtype=np.float64)
+        if y.ndim < 2 or y.shape[-1] != self.system.n_y:
+            raise ValueError(f"y: expected shape (..., T, {self.system.n_y}), got {y.shape}")
+        if y.shape[-2] != np.asarray(t).size:
+            raise ValueError(f"y: has {y.shape[-2]} samples but t has {np.asarray(t).size}")
+        if not np.all(np.isfinite(y)):
+            raise ValueError("y: contains NaN or inf; use the online form, which handles missing samples")
+        dt = uniform_dt(t)
+        z = self.design.filter(y, dt, z0=z0)
+        x_hat = self.tstar(z)
+        return Estimate(t=np.asarray(t, dtype=np.float64), z=z, x_hat=x_hat, y_hat=self.system.h(x_hat))
+
+    # --------------------------------------------------------------------------- online
+    def online(self, dt: float, z0="steady", nan_policy: str = "hold") -> "OnlineObserver":
+        """A step-by-step observer for samples spaced by ``dt``."""
+        return OnlineObserver(self, dt, z0=z0, nan_policy=nan_policy)
+
+    # --------------------------------------------------------------------------- persistence
+    def save(self, directory) -> Path:
+        """Write ``weights.pt`` and ``config.json`` into ``directory`` atomically (the whole folder)."""
+        directory = Path(directory)
+        cfg = self.config()
+        with atomic_dir(directory) as tmp:
+            torch.save({"T": self.T.state_dict(), "Tstar": self.Tstar.state_dict()}, tmp / "weights.pt")
+            atomic_write_json(tmp / "config.json", dict(cfg, hash=config_hash(cfg)))
+            atomic_write_json(tmp / "meta.json", self.meta)
+        return directory
+
+    @classmethod
+    def load(cls, directory, expect: dict | None = None, device=None) -> "KKLObserver":
+        """Load an observer; ``expect`` (a partial configuration) must match, else ``ValueError``."""
+        directory = Path(directory)
+        require(directory / "config.json", "observer")
+        require(directory / "weights.pt", "observer")
+        cfg = json.loads((directory / "config.json").read_text())
+        cfg.pop("hash", None)
+        check_config(expect, cfg, f"observer {directory}")
+        system, design = system_and_design(cfg)
+        state = torch.load(directory / "weights.pt", map_location="cpu", weights_only=True)
+        stats = {k: v.numpy() for sd in (state["T"], state["Tstar"]) for k, v in sd.items()
+                 if not k.startswith("net.")}
+        T, Ts = build_maps(cfg["variant"], system.n_x, system.n_y, design.n_z, list(system.measured),
+                           stats, design, cfg["hidden"], cfg["layers"])
+        T.load_state_dict(state["T"])
+        Ts.load_state_dict(state["Tstar"])
+        meta = {}
+        if (directory / "meta.json").exists():
+            meta = json.loads((directory / "meta.json").read_text())
+        return cls(system, design, cfg["variant"], T, Ts, meta)
+
+
+class OnlineObserver:
+    """Step-by-step form of :meth:`KKLObserver.estimate`.
+
+    ``step(y_k)`` takes one sample and returns (x̂_k, ŷ_k). A sample with NaN entries never enters
+    the filter state: with ``nan_policy='hold'`` the missing entries are replaced by the last valid
+    value of that sensor (zero-order hold); with ``'skip'`` the filter is propagated with the previous
+    sample held for every sensor. Either way the returned estimate is finite.
+    """
+
+    def __init__(self, obs: KKLObserver, dt: float, z0="steady", nan_policy="hold"):
+        if nan_policy not in NAN_POLICIES:
+            raise ValueError(f"nan_policy: unknown policy {nan_policy!r}; choose one of {NAN_POLICIES}")
+        if not dt > 0:
+            raise ValueError(f"dt: must be > 0, got {dt}")
+        self.obs, self.dt, self.z0, self.nan_policy = obs, float(dt), z0, nan_policy
+        self.coeffs = obs.design.foh_coefficients(self.dt)
+        self.z = None
+        self.y_prev = None
+        self.n_nan = 0
+
+    def _clean(self, y):
+        y = np.asarray(y, dtype=np.float64).copy()
+        bad = ~np.isfinite(y)
+        if bad.any():
+            self.n_nan += 1
+            if self.y_prev is None:
+                raise ValueError("y: the first sample must be finite to start the observer")
+            y = self.y_prev.copy() if self.nan_policy == "skip" else np.where(bad, self.y_prev, y)
+        return y
+
+    @torch.no_grad()
+    def step(self, y):
+        y = self._clean(y)
+        d = self.obs.design
+        if self.z is None:
+            self.z = d._initial(y, self.z0)
+        else:
+            self.z = d.step(self.z, self.y_prev, y, self.coeffs)
+        self.y_prev = y
+        x_hat = self.obs.tstar(self.z)
+        return x_hat, self.obs.system.h(x_hat)
+
+
+# ------------------------------------------------------------------------------- metrics
+def estimation_errors(obs: KKLObserver, ds, y=None, t_min: float | None = None) -> dict:
+    """Errors of the observer on a dataset, for t ≥ t_min (default: the dataset's burn-in).
+
+    Unmeasured phases: error wrapped to (−π, π] (median of |e|, RMSE, 95th percentile of |e|).
+    Measured outputs: ŷ − h(x) (clean), unwrapped, as the residuals use it.
+    """
+    y = ds.y if y is None else y
+    est = obs.estimate(ds.t, y)
+    t_min = ds.config["burn_in"] if t_min is None else t_min
+    m = ds.t >= t_min - 1e-12
+    un = [j for j in range(obs.system.n_x) if j not in obs.system.measured]
+    e = wrap(est.x_hat[:, m][..., un] - ds.x[:, m][..., un])
+    ey = est.y_hat[:, m] - ds.y_clean[:, m]
+    ae = np.abs(e)
+    return {"median": float(np.median(ae)), "rmse": float(np.sqrt(np.mean(e ** 2))),
+            "p95": float(np.percentile(ae, 95)), "y_rmse": float(np.sqrt(np.mean(ey ** 2))),
+            "y_p95": float(np.percentile(np.abs(ey), 95)),
+            "per_state_rmse": np.sqrt(np.mean(e ** 2, axis=(0, 1))).tolist()}

@@ -1,0 +1,72 @@
+"""Where the notebooks' artefacts live and how later notebooks load them.
+
+Layout under :func:`kkl_fdi.artifacts.artifacts_dir`::
+
+    setup.json                  system + observer design   (notebook 01)
+    data/{train,val,test,test_noisy}.npz/.json   datasets  (notebook 02)
+    observers/{paper,geometry}/ weights + config           (notebook 03)
+    observers/default.json      which variant the later notebooks use (notebook 03)
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .artifacts import artifacts_dir, atomic_write_json, check_config, config_hash, require
+from .data import Dataset, system_and_design
+from .design import ObserverDesign
+from .observer import KKLObserver
+
+DATASETS = ("train", "val", "test", "test_noisy")
+
+
+def save_setup(system, design: ObserverDesign, root=None) -> Path:
+    cfg = {"system": system.config, "design": design.config()}
+    p = artifacts_dir(root) / "setup.json"
+    atomic_write_json(p, dict(cfg, hash=config_hash(cfg)))
+    return p
+
+
+def load_setup(root=None):
+    """(system, design, config) saved by notebook 01."""
+    p = require(artifacts_dir(root) / "setup.json", "setup")
+    cfg = json.loads(p.read_text())
+    cfg.pop("hash", None)
+    system, design = system_and_design(cfg)
+    return system, design, cfg
+
+
+def dataset_path(name: str, root=None) -> Path:
+    if name not in DATASETS:
+        raise ValueError(f"name: unknown dataset {name!r}; choose one of {DATASETS}")
+    return artifacts_dir(root) / "data" / f"{name}.npz"
+
+
+def load_dataset(name: str, root=None, expect: dict | None = None) -> Dataset:
+    return Dataset.load(dataset_path(name, root), expect=expect)
+
+
+def observer_dir(variant: str, root=None) -> Path:
+    return artifacts_dir(root) / "observers" / variant
+
+
+def set_default_variant(variant: str, reason: str, root=None) -> Path:
+    p = artifacts_dir(root) / "observers" / "default.json"
+    atomic_write_json(p, {"variant": variant, "reason": reason})
+    return p
+
+
+def default_variant(root=None) -> str:
+    p = require(artifacts_dir(root) / "observers" / "default.json", "observer")
+    return json.loads(p.read_text())["variant"]
+
+
+def load_observer(variant: str | None = None, root=None, expect: dict | None = None) -> KKLObserver:
+    """The observer of ``variant`` (default: the one notebook 03 chose), checked against ``expect``."""
+    variant = variant or default_variant(root)
+    return KKLObserver.load(observer_dir(variant, root), expect=expect)
+
+
+def check_setup(cfg: dict, setup: dict, what: str) -> None:
+    """Refuse an artefact built for another system or design than the current setup."""
+    check_config({"system": setup["system"], "design": setup["design"]}, cfg, what)

@@ -1,0 +1,23 @@
+# Tiny profile for smoke tests: `python tools/build_book.py --profile src/kkl_fdi/profiles/tiny.yaml`
+# or `papermill NB OUT -f tiny.yaml` (use the section of that notebook). Paper scale is the default.
+01_model:
+  t_end: 6.0
+  n_samples: 800
+  n_ic: 4
+02_data:
+  n_train: 3
+  n_val: 2
+  n_test: 3
+  t_end: 6.0
+  n_samples: 800
+03_observer:
+  epochs: 1
+  batch_size: 512
+  hidden: 32
+  layers: 2
+  pde_batch: 64
+90_performance:
+  n_traj: 4
+  n_samples: 400
+  n_ivp: 1
+  pde_batch: 16

@@ -1,0 +1,66 @@
+"""Batched fixed-step RK4 for ẋ = f(x) + w (paper eq. (system_state), Sec. IV-B).
+
+All trajectories are integrated at once as one torch tensor (float64), on the CPU or on a CUDA
+device when one is present. Process noise ``w`` is a zero-order-hold signal: w(t) = w_k on
+[t_k, t_{k+1}), w_k ~ N(0, σ_w² I) — so σ_w is the standard deviation of the signal w(t) itself,
+entering ẋ additively as in eq. (system_state).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .utils import default_device
+
+
+def time_grid(t_end: float = 30.0, n_samples: int = 4000, t_start: float = 0.0) -> np.ndarray:
+    """``n_samples`` equally spaced times on [t_start, t_end] (the paper: 4000 points on [0, 30])."""
+    if int(n_samples) < 2:
+        raise ValueError(f"n_samples: need at least 2 samples, got {n_samples}")
+    if not t_end > t_start:
+        raise ValueError(f"t_end: must exceed t_start={t_start}, got {t_end}")
+    return np.linspace(t_start, t_end, int(n_samples))
+
+
+def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None,
+        device: str | torch.device | None = None, stats: dict | None = None) -> np.ndarray:
+    """Integrate a batch of initial conditions ``x0`` (B, n_x) on the grid ``t``; returns (B, T, n_x).
+
+    One RK4 step per sample interval, with the process noise held constant over the step. When a
+    dict ``stats`` is given, the largest realised |w| is stored in it as ``w_abs_max``.
+    """
+    if sigma_w < 0:
+        raise ValueError(f"sigma_w: noise level must be ≥ 0, got {sigma_w}")
+    t = np.asarray(t, dtype=np.float64)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError("t: need a 1-D grid of at least 2 samples")
+    dts = np.diff(t)
+    if np.any(dts <= 0):
+        raise ValueError("t: must be strictly increasing")
+    dev = default_device(device)
+    x = torch.as_tensor(np.atleast_2d(np.asarray(x0, dtype=np.float64)), device=dev)
+    if x.shape[-1] != system.n_x:
+        raise ValueError(f"x0: expected {system.n_x} states per initial condition, got {x.shape[-1]}")
+    gen = None
+    if sigma_w > 0:
+        gen = torch.Generator(device="cpu").manual_seed(int(seed if seed is not None else 0))
+    out = torch.empty((x.shape[0], t.size, system.n_x), dtype=torch.float64, device=dev)
+    out[:, 0] = x
+    f = system.f_torch
+    w_max = 0.0
+    for k, dt in enumerate(dts):
+        if gen is not None:
+            w = (sigma_w * torch.randn(x.shape, generator=gen, dtype=torch.float64)).to(dev)
+            w_max = max(w_max, float(w.abs().max()))
+            g = lambda s, w=w: f(s) + w  # noqa: E731
+        else:
+            g = f
+        k1 = g(x)
+        k2 = g(x + 0.5 * dt * k1)
+        k3 = g(x + 0.5 * dt * k2)
+        k4 = g(x + dt * k3)
+        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        out[:, k + 1] = x
+    if stats is not None:
+        stats["w_abs_max"] = w_max
+    return out.cpu().numpy()

@@ -1,0 +1,160 @@
+"""Dynamical systems ẋ = f(x), y = h(x) (paper eq. (system), noise and faults excluded).
+
+A system is a small object with the vector field ``f`` (batched torch), the output map ``h``
+(a selection of measured coordinates), a box of initial conditions and a JSON-able ``config``.
+``make_system(config)`` rebuilds one from its configuration, so artefacts can record it.
+
+The Kuramoto network of Sec. IV-A comes in three forms:
+
+* ``"authors"`` (default): the system the authors' public code simulates,
+  θ̇_i = ω_i + (K/N) Σ_j A_ji sin(θ_j − θ_i), with their K = 3, ω and A;
+* ``"printed"``: the equation printed in the paper, eq. (kuramoto),
+  θ̇_i = ω_i + Σ_j a_ij sin(θ_i − θ_j), with the same ω and a_ij = A_ij;
+* ``"random"``: a seeded random network in the authors' convention, of any size.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+import torch
+
+KURAMOTO_FORMS = ("authors", "printed", "random")
+
+
+def authors_parameters() -> dict:
+    """The authors' Kuramoto parameters (N, K, ω, A), shipped in the package data."""
+    with resources.files("kkl_fdi").joinpath("data/kuramoto_authors.json").open() as fh:
+        return json.load(fh)
+
+
+@dataclass
+class System:
+    """Base class: subclasses define ``f_torch`` and the fields below."""
+
+    name: str
+    n_x: int
+    measured: tuple  # 0-based indices of the measured coordinates, h(x) = x[measured]
+    box: tuple = (-2.0, 2.0)
+    #: True when f is invariant to a common shift of all coordinates and 2π-periodic in each
+    #: (phase oscillators); the geometry-aware observer needs it.
+    phase_symmetric: bool = False
+    config: dict = field(default_factory=dict)
+
+    @property
+    def n_y(self) -> int:
+        return len(self.measured)
+
+    def f_torch(self, x: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def f(self, x):
+        """Vector field f(x) for a batch ``(..., n_x)``; numpy in, numpy out, torch in, torch out."""
+        if isinstance(x, torch.Tensor):
+            return self.f_torch(x)
+        return self.f_numpy(np.asarray(x, dtype=np.float64))
+
+    def f_numpy(self, x: np.ndarray) -> np.ndarray:
+        return self.f_torch(torch.as_tensor(x)).numpy()
+
+    def h(self, x):
+        """Output map h(x) = x[measured] (a coordinate selection, so ℓ_h = ℓ_{h_i} = 1)."""
+        return x[..., list(self.measured)]
+
+    def output_matrix(self) -> np.ndarray:
+        """C with h(x) = C x."""
+        C = np.zeros((self.n_y, self.n_x))
+        C[np.arange(self.n_y), list(self.measured)] = 1.0
+        return C
+
+
+class Kuramoto(System):
+    """Kuramoto network θ̇ = ω + coupling(θ); see the module docstring for the forms."""
+
+    def __init__(self, omega, A, K=1.0, form="authors", measured=(0, 1, 2, 3, 4), box=(-2.0, 2.0),
+                 config=None):
+        omega = np.asarray(omega, dtype=np.float64)
+        A = np.asarray(A, dtype=np.float64)
+        n = omega.shape[0]
+        if A.shape != (n, n):
+            raise ValueError(f"A: expected shape {(n, n)}, got {A.shape}")
+        if form not in ("authors", "printed"):
+            raise ValueError(f"form: unknown Kuramoto form {form!r}; choose 'authors' or 'printed'")
+        measured = tuple(int(i) for i in measured)
+        if len(measured) == 0 or min(measured) < 0 or max(measured) >= n:
+            raise ValueError(f"measured: node indices must lie in 1..{n}, got "
+                             f"{[i + 1 for i in measured]}")
+        if len(set(measured)) != len(measured):
+            raise ValueError("measured: node indices must be distinct")
+        super().__init__(name=f"kuramoto-{form}", n_x=n, measured=measured, box=tuple(box),
+                         phase_symmetric=True, config=config or {})
+        self.form = form
+        self.omega = omega
+        self.A = A
+        self.K = float(K)
+        self._omega_t = torch.as_tensor(omega)
+        self._A_t = torch.as_tensor(A)
+
+    def f_torch(self, x: torch.Tensor) -> torch.Tensor:
+        """authors: ω_i + (K/N) Σ_j A_ji sin(θ_j − θ_i);  printed: ω_i + Σ_j a_ij sin(θ_i − θ_j).
+
+        Evaluated with sin(θ_j − θ_i) = sin θ_j cos θ_i − cos θ_j sin θ_i: two matrix products, no
+        N × N matrix of differences per sample.
+        """
+        return self._f(x, torch.sin, torch.cos, self._omega_t.to(x), self._A_t.to(x))
+
+    def f_numpy(self, x: np.ndarray) -> np.ndarray:
+        return self._f(x, np.sin, np.cos, self.omega, self.A)
+
+    def _f(self, x, sin, cos, om, Am):
+        s, c = sin(x), cos(x)
+        if self.form == "authors":
+            return om + (self.K / self.n_x) * (c * (s @ Am) - s * (c @ Am))
+        return om + s * (c @ Am.T) - c * (s @ Am.T)
+
+
+def kuramoto(form: str = "authors", n: int = 10, measured=None, seed: int = 0, K: float | None = None,
+             box=(-2.0, 2.0)) -> Kuramoto:
+    """Build a Kuramoto network.
+
+    ``measured`` holds 1-based node numbers, as in the paper (default: the first half of the nodes,
+    y = (θ1, …, θ5) for n = 10). ``form='random'`` draws ω ~ N(0, 1) and A ~ U(0, 1) from ``seed``
+    and uses the authors' convention with K = 3 unless given.
+    """
+    if form not in KURAMOTO_FORMS:
+        raise ValueError(f"form: unknown Kuramoto form {form!r}; choose one of {KURAMOTO_FORMS}")
+    if form in ("authors", "printed"):
+        p = authors_parameters()
+        if n != p["N"]:
+            raise ValueError(f"n: the {form!r} network has {p['N']} nodes, got n={n}")
+        omega, A = p["omega"], p["A"]
+        K = p["K"] if K is None else K
+        dyn_form = form
+    else:
+        if int(n) < 2:
+            raise ValueError(f"n: a random network needs at least 2 nodes, got {n}")
+        rng = np.random.default_rng(seed)
+        omega = rng.normal(0.0, 1.0, size=n)
+        A = rng.uniform(0.0, 1.0, size=(n, n))
+        K = 3.0 if K is None else K
+        dyn_form = "authors"
+    if measured is None:
+        measured = list(range(1, n // 2 + 1))
+    measured = [int(m) for m in measured]
+    if any(m < 1 or m > n for m in measured):
+        raise ValueError(f"measured: node numbers are 1-based and must lie in 1..{n}, got {measured}")
+    cfg = {"system": "kuramoto", "form": form, "n": int(n), "measured": measured, "seed": int(seed),
+           "K": float(K), "box": [float(box[0]), float(box[1])]}
+    return Kuramoto(omega, A, K=K, form=dyn_form, measured=[m - 1 for m in measured], box=box,
+                    config=cfg)
+
+
+def make_system(config: dict) -> System:
+    """Rebuild a system from its recorded configuration (``system.config``)."""
+    cfg = dict(config)
+    kind = cfg.pop("system", None)
+    if kind == "kuramoto":
+        return kuramoto(**cfg)
+    raise ValueError(f"system: unknown system {kind!r}; known: 'kuramoto'")

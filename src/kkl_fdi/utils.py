@@ -1,0 +1,35 @@
+"""Small shared helpers: device choice, seeding, angle wrapping."""
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+
+
+def default_device(device=None) -> torch.device:
+    """The given device, else CUDA when present, else the CPU."""
+    if device is not None:
+        return torch.device(device)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, numpy and torch (CPU and CUDA)."""
+    random.seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    torch.manual_seed(seed)
+
+
+def wrap(angle):
+    """Wrap angles to (−π, π] (the book's convention for estimation errors)."""
+    a = np.asarray(angle, dtype=np.float64)
+    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def check_nonneg(name: str, value: float) -> float:
+    value = float(value)
+    if not value >= 0:
+        raise ValueError(f"{name}: must be ≥ 0, got {value}")
+    return value

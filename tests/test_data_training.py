@@ -1,0 +1,171 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from kkl_fdi import KKLObserver, ObserverDesign, kuramoto, pipeline
+from kkl_fdi.artifacts import MissingArtifactError, atomic_dir
+from kkl_fdi.data import Dataset, generate
+from kkl_fdi.models import build_maps, fit_stats
+from kkl_fdi.training import pde_residual, pde_residual_jacobian, train
+
+
+def small(system, design, n=2, seed=1, **kw):
+    return generate(system, design, n, seed, t_end=3.0, n_samples=401, burn_in=1.0, **kw)
+
+
+def test_dataset_shapes_and_burn_in(system, design):
+    ds = small(system, design, n=3)
+    assert ds.x.shape == (3, 401, 10) and ds.y.shape == (3, 401, 5) and ds.z.shape == (3, 401, 105)
+    x, z = ds.pairs()
+    assert ds.t[ds.mask].min() >= 1.0 - 1e-12 and ds.t[~ds.mask].max() < 1.0
+    assert x.shape == (3 * ds.mask.sum(), 10) and z.shape[1] == 105
+    # after the burn-in the filter has forgotten its start: a zero start gives the same samples
+    z0 = design.filter(ds.y, ds.dt, z0="zero")
+    assert np.abs(z0[:, ds.mask] - ds.z[:, ds.mask]).max() < 1e-5
+    assert np.abs(z0[:, 0] - ds.z[:, 0]).max() > 1e-2
+
+
+def test_initial_conditions_in_box_and_seeded(system, design):
+    a, b, c = small(system, design, seed=5), small(system, design, seed=5), small(system, design, seed=6)
+    assert np.all((a.x0 >= -2) & (a.x0 <= 2))
+    np.testing.assert_array_equal(a.x, b.x)
+    assert not np.allclose(a.x0, c.x0)
+
+
+def test_z_shift_identity_on_data(system, design):
+    """Shifting all phases by c shifts z by c (−A)^{-1}B 1."""
+    ds = small(system, design)
+    sh = generate(system, design, 2, 1, t_end=3.0, n_samples=401, x0=ds.x0 + 0.8)
+    g = np.linalg.solve(-design.A, design.B @ np.ones(5))
+    np.testing.assert_allclose(sh.z - ds.z, np.broadcast_to(0.8 * g, ds.z.shape), atol=1e-9)
+
+
+def test_noise_is_recorded(system, design):
+    ds = small(system, design, sigma_w=0.02, sigma_v=0.02)
+    assert 0 < ds.config["v_abs_max"] < 0.2 and 0 < ds.config["w_abs_max"] < 0.2
+    assert np.std(ds.y - ds.y_clean) == pytest.approx(0.02, rel=0.1)
+
+
+@pytest.mark.parametrize("kw,name", [(dict(sigma_v=-0.1), "sigma_v"), (dict(sigma_w=-1), "sigma_w"),
+                                     (dict(n_samples=1), "n_samples"), (dict(burn_in=5.0), "burn_in")])
+def test_bad_generation_parameters(system, design, kw, name):
+    args = dict(t_end=3.0, n_samples=401, burn_in=1.0) | kw
+    with pytest.raises(ValueError, match=name):
+        generate(system, design, 2, 0, **args)
+
+
+def test_dataset_save_load_and_config_check(system, design, tmp_path):
+    ds = small(system, design)
+    ds.save(tmp_path / "d.npz")
+    back = Dataset.load(tmp_path / "d.npz", expect={"seed": 1})
+    np.testing.assert_array_equal(back.z, ds.z)
+    with pytest.raises(ValueError, match="seed"):
+        Dataset.load(tmp_path / "d.npz", expect={"seed": 2})
+
+
+def test_missing_artifact_names_its_notebook(tmp_path):
+    with pytest.raises(MissingArtifactError, match="02_data"):
+        Dataset.load(tmp_path / "none.npz")
+    with pytest.raises(MissingArtifactError, match="01_model"):
+        pipeline.load_setup(tmp_path)
+    with pytest.raises(MissingArtifactError, match="03_observer"):
+        pipeline.load_observer("paper", tmp_path)
+
+
+def test_atomic_dir_leaves_nothing_on_failure(tmp_path):
+    final = tmp_path / "obs"
+    with pytest.raises(RuntimeError):
+        with atomic_dir(final) as d:
+            (d / "weights.pt").write_bytes(b"partial")
+            raise RuntimeError("killed")
+    assert not final.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("variant", ["paper", "geometry"])
+def test_jvp_pde_residual_equals_jacobian(system, design, variant):
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2, 2, (64, 10))
+    z = rng.normal(size=(64, 105))
+    stats = fit_stats(variant, x, z, design, list(system.measured))
+    T, _ = build_maps(variant, 10, 5, 105, list(system.measured), stats, design, hidden=16, layers=2)
+    T = T.double()
+    A = torch.as_tensor(design.eig_diag)
+    Bm = torch.as_tensor(design.B.T)
+    Bh = lambda s: s[..., :5] @ Bm  # noqa: E731
+    X = torch.as_tensor(x[:8])
+    r1 = pde_residual(T, system.f_torch, A, Bh)(X)
+    r2 = pde_residual_jacobian(T, system.f_torch, A, Bh, X)
+    torch.testing.assert_close(r1, r2, rtol=1e-10, atol=1e-10)
+    # and the gradient flows through the JVP into the parameters
+    r1.pow(2).mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in T.net.parameters())
+
+
+def _tiny_train(system, design, ds, variant, seed=0):
+    return train(system, design, ds, variant, epochs=2, batch_size=256, hidden=16, layers=2, pde_batch=32,
+                 seed=seed, progress=False, noise_v=0.02 if variant == "geometry" else 0.0)
+
+
+@pytest.mark.parametrize("variant", ["paper", "geometry"])
+def test_training_is_deterministic(system, design, variant):
+    ds = small(system, design)
+    a = _tiny_train(system, design, ds, variant)
+    b = _tiny_train(system, design, ds, variant)
+    for pa, pb in zip(a[1].state_dict().values(), b[1].state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+    c = _tiny_train(system, design, ds, variant, seed=1)
+    assert not torch.equal(a[1].net[0].weight, c[1].net[0].weight)
+
+
+def test_bad_training_parameters(system, design):
+    ds = small(system, design)
+    with pytest.raises(ValueError, match="variant"):
+        train(system, design, ds, "lstm", epochs=1, progress=False)
+    with pytest.raises(ValueError, match="epochs"):
+        train(system, design, ds, "paper", epochs=0, progress=False)
+    with pytest.raises(ValueError, match="lambda_pde"):
+        train(system, design, ds, "paper", epochs=1, lambda_pde=-1, progress=False)
+
+
+@pytest.mark.parametrize("variant", ["paper", "geometry"])
+def test_observer_save_load_online(system, design, variant, tmp_path):
+    ds = small(system, design)
+    T, Ts, hist, info = _tiny_train(system, design, ds, variant)
+    obs = KKLObserver(system, design, variant, T, Ts, {"dt": ds.dt})
+    obs.save(tmp_path / "obs")
+    back = KKLObserver.load(tmp_path / "obs", expect={"variant": variant})
+    e1, e2 = obs.estimate(ds.t, ds.y[0]), back.estimate(ds.t, ds.y[0])
+    np.testing.assert_array_equal(e1.x_hat, e2.x_hat)
+    # online == whole record
+    on = back.online(ds.dt)
+    xs = np.stack([on.step(ds.y[0, k])[0] for k in range(len(ds.t))])
+    np.testing.assert_allclose(xs, e2.x_hat, atol=1e-4)
+    # a NaN sample never poisons the state
+    on2 = back.online(ds.dt)
+    for k in range(20):
+        yk = ds.y[0, k].copy()
+        if k == 10:
+            yk[2] = np.nan
+        xh, yh = on2.step(yk)
+    assert np.all(np.isfinite(on2.z)) and np.all(np.isfinite(xh))
+    other = "geometry" if variant == "paper" else "paper"
+    with pytest.raises(ValueError, match="variant"):
+        KKLObserver.load(tmp_path / "obs", expect={"variant": other})
+    with pytest.raises(ValueError, match="lambda_range"):
+        KKLObserver.load(tmp_path / "obs", expect={"design": dict(design.config(), lambda_range=[-15, -20])})
+    cfg = json.loads((tmp_path / "obs" / "config.json").read_text())
+    assert cfg["variant"] == variant and "hash" in cfg
+
+
+def test_observer_rejects_bad_records(system, design):
+    ds = small(system, design)
+    T, Ts, *_ = _tiny_train(system, design, ds, "paper")
+    obs = KKLObserver(system, design, "paper", T, Ts)
+    with pytest.raises(ValueError, match="t"):
+        obs.estimate(ds.t[::-1], ds.y[0])
+    with pytest.raises(ValueError, match="y"):
+        obs.estimate(ds.t, ds.y[0, :, :4])
+    with pytest.raises(ValueError, match="variant"):
+        KKLObserver(system, design, "lstm", T, Ts)
