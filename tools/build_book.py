@@ -78,6 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", help="YAML of papermill parameters: {all: {...}, <notebook>: {...}}")
     ap.add_argument("--only", help="comma-separated notebooks to execute (default: all, in order)")
     ap.add_argument("--no-render", action="store_true", help="execute only, do not render the site")
+    ap.add_argument("--render-only", action="store_true", help="render the already executed notebooks")
     ap.add_argument("--kernel", default="python3")
     a = ap.parse_args(argv)
     profile = {}
@@ -88,7 +89,8 @@ def main(argv=None) -> int:
     if unknown:
         ap.error(f"--only: unknown notebooks {unknown}; known: {PIPELINE}")
     t0 = time.perf_counter()
-    execute(names, profile, a.kernel)
+    if not a.render_only:
+        execute(names, profile, a.kernel)
     if not a.no_render:
         render(stage())
     print(f"[book] total {time.perf_counter() - t0:.0f} s")

@@ -1,7 +1,7 @@
 """Batched fixed-step RK4 for ẋ = f(x) + w (paper eq. (system_state), Sec. IV-B).
 
-All trajectories are integrated at once as one torch tensor (float64), on the CPU or on a CUDA
-device when one is present. Process noise ``w`` is a zero-order-hold signal: w(t) = w_k on
+All trajectories are integrated at once as one batch (float64): numpy arrays on the CPU, a torch
+tensor on a CUDA device when one is present. Process noise ``w`` is a zero-order-hold signal: w(t) = w_k on
 [t_k, t_{k+1}), w_k ~ N(0, σ_w² I) — so σ_w is the standard deviation of the signal w(t) itself,
 entering ẋ additively as in eq. (system_state).
 """
@@ -38,20 +38,23 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     if np.any(dts <= 0):
         raise ValueError("t: must be strictly increasing")
     dev = default_device(device)
-    x = torch.as_tensor(np.atleast_2d(np.asarray(x0, dtype=np.float64)), device=dev)
-    if x.shape[-1] != system.n_x:
-        raise ValueError(f"x0: expected {system.n_x} states per initial condition, got {x.shape[-1]}")
-    gen = None
-    if sigma_w > 0:
-        gen = torch.Generator(device="cpu").manual_seed(int(seed if seed is not None else 0))
-    out = torch.empty((x.shape[0], t.size, system.n_x), dtype=torch.float64, device=dev)
-    out[:, 0] = x
-    f = system.f_torch
+    x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
+    if x0.shape[-1] != system.n_x:
+        raise ValueError(f"x0: expected {system.n_x} states per initial condition, got {x0.shape[-1]}")
+    gen = np.random.default_rng(int(seed if seed is not None else 0)) if sigma_w > 0 else None
+    if dev.type == "cpu":  # small batches: numpy has far less per-operation overhead than torch
+        x, f, to_np = x0.copy(), system.f_numpy, (lambda a: a)
+    else:
+        x, f = torch.as_tensor(x0, device=dev), system.f_torch
+        to_np = lambda a: a.cpu().numpy()  # noqa: E731
+    out = np.empty((x0.shape[0], t.size, system.n_x))
+    out[:, 0] = x0
     w_max = 0.0
     for k, dt in enumerate(dts):
         if gen is not None:
-            w = (sigma_w * torch.randn(x.shape, generator=gen, dtype=torch.float64)).to(dev)
-            w_max = max(w_max, float(w.abs().max()))
+            w_np = sigma_w * gen.standard_normal(x0.shape)
+            w_max = max(w_max, float(np.abs(w_np).max()))
+            w = w_np if dev.type == "cpu" else torch.as_tensor(w_np, device=dev)
             g = lambda s, w=w: f(s) + w  # noqa: E731
         else:
             g = f
@@ -60,7 +63,7 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
         k3 = g(x + 0.5 * dt * k2)
         k4 = g(x + dt * k3)
         x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        out[:, k + 1] = x
+        out[:, k + 1] = to_np(x)
     if stats is not None:
         stats["w_abs_max"] = w_max
-    return out.cpu().numpy()
+    return out

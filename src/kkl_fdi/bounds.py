@@ -1,0 +1,157 @@
+"""The bounds of Sec. III, evaluated numerically: Prop. 1, Lemma 1, Lemma exp_ineq, Prop. 2, τ_i, r_Δ.
+
+Notation as in the paper: ℓ_h, ℓ_{h_i} (output map), κ(V), c, ‖B‖ (design), ℓ_θ, ℓ_η (networks),
+ε̂ = max ‖z − T_θ(x)‖ and ε̂* = max ‖x − T*_η(z)‖ over the test set, ψ(w̄) of Assumption 1(ii), v̄, w̄.
+
+Correction to the paper. Substituting Lemma 1 into r_i ≤ v̄ + ℓ_{h_i}[ξ* + ℓ_η‖z̃‖] multiplies the
+*whole* bound on ‖z̃‖ by ℓ_η, but Prop. 2 and the boxed τ_i keep ℓ_η only on the transient term. The
+rederived threshold is
+
+    τ_i = v̄ + ℓ_{h_i}[ε̂* + ℓ_η (κ(V)/c) ‖B‖ (ℓ_h ψ(w̄) + √n_y v̄)]                       (corrected)
+
+and the paper's printed form (ℓ_η = 1 in the steady-state term) is kept as ``tau_printed``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .artifacts import atomic_write_json, check_config, config_hash, require
+from .utils import wrap
+
+
+# ----------------------------------------------------------------------------- Lemma exp_ineq
+def exp_bound_check(design, t: np.ndarray) -> dict:
+    """Check ‖exp(At)‖ ≤ κ(V)e^{−ct} and ∫₀ᵗ‖exp(Aτ)B‖dτ ≤ (κ(V)/c)‖B‖(1 − e^{−ct}) on a grid.
+
+    A is diagonal here, so exp(At) is exact; the integral is evaluated by the trapezoidal rule on a
+    fine grid (its error is far below the margins shown).
+    """
+    ch = design.checks()
+    lam = design.eig_diag
+    norm_exp = np.array([np.abs(np.exp(lam * s)).max() for s in t])
+    bound_exp = ch["kappa_V"] * np.exp(-ch["c"] * t)
+    B = design.B
+    f = np.array([np.linalg.norm(np.exp(lam * s)[:, None] * B, 2) for s in t])
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))])
+    bound_int = ch["kappa_V"] / ch["c"] * ch["norm_B"] * (1 - np.exp(-ch["c"] * t))
+    return {"t": t, "norm_exp": norm_exp, "bound_exp": bound_exp, "integral": integral,
+            "bound_int": bound_int,
+            "exp_holds": bool(np.all(norm_exp <= bound_exp * (1 + 1e-12))),
+            "int_holds": bool(np.all(integral <= bound_int * (1 + 1e-6) + 1e-12))}
+
+
+# ----------------------------------------------------------------------------- Lemma 1
+def lemma1_bound(t, z0_err: float, kappa: float, c: float, norm_B: float, l_h: float, psi: float,
+                 n_y: int, v_bar: float) -> np.ndarray:
+    """‖z̃(t)‖ ≤ ‖z̃0‖κe^{−ct} + (κ/c)‖B‖(1 − e^{−ct})[ℓ_h ψ(w̄) + √n_y v̄]  (Lemma 1)."""
+    t = np.asarray(t, dtype=np.float64)
+    return z0_err * kappa * np.exp(-c * t) + kappa / c * norm_B * (1 - np.exp(-c * t)) * (
+        l_h * psi + np.sqrt(n_y) * v_bar)
+
+
+def lemma1_check(z: np.ndarray, z_hat: np.ndarray, t, bound: np.ndarray) -> dict:
+    """Compare ‖z − ẑ‖ with the bound at every sample; ``z``/``z_hat`` (..., T, n_z)."""
+    err = np.linalg.norm(z - z_hat, axis=-1)
+    ratio = err / bound
+    return {"err": err, "bound": bound, "holds": bool(np.all(err <= bound)),
+            "max_ratio": float(ratio.max()), "frac_violations": float(np.mean(err > bound))}
+
+
+# ----------------------------------------------------------------------------- Prop. 1 / 2, τ_i
+def prop1_bound(l_hi, l_theta, l_eta, eps, eps_star, v_bar):
+    """r_i ≤ ℓ_{h_i}(ℓ_η ξ + ξ*)/(1 − ℓ_θℓ_η) + v̄ (Prop. 1); ∞ when ℓ_θℓ_η ≥ 1 (vacuous)."""
+    prod = l_theta * l_eta
+    if prod >= 1:
+        return float("inf")
+    return float(l_hi * (l_eta * eps + eps_star) / (1 - prod) + v_bar)
+
+
+def tau(v_bar, l_hi, eps_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, printed: bool = False):
+    """τ_i of eq. (taui); ``printed=True`` gives the paper's form, else the corrected one (ℓ_η kept)."""
+    gain = 1.0 if printed else l_eta
+    return float(v_bar + l_hi * (eps_star + gain * kappa / c * norm_B * (l_h * psi + np.sqrt(n_y) * v_bar)))
+
+
+def prop2_bound(t, v_bar, l_hi, xi_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, z0_err,
+                printed: bool = False):
+    """Time-varying bound of Prop. 2 (corrected unless ``printed``)."""
+    t = np.asarray(t, dtype=np.float64)
+    gain = 1.0 if printed else l_eta
+    return v_bar + l_hi * (xi_star + l_eta * kappa * np.exp(-c * t) * z0_err
+                           + gain * kappa / c * norm_B * (1 - np.exp(-c * t)) * (l_h * psi + np.sqrt(n_y) * v_bar))
+
+
+# ----------------------------------------------------------------------------- approximation errors
+def approximation_errors(obs, ds) -> dict:
+    """ε̂ = max‖z − T_θ(x)‖, ε̂* = max‖x − T*_η(z)‖ over the post-burn-in test pairs.
+
+    For ε̂* the unmeasured phases are compared on the circle (wrapped), the measured ones as they
+    are; ``eps_star_y`` is the same maximum over the measured coordinates only (what a residual sees).
+    """
+    x, z = ds.pairs()
+    zt = obs.t_map(x)
+    xh = obs.tstar(z)
+    meas = list(obs.system.measured)
+    un = [j for j in range(obs.system.n_x) if j not in meas]
+    e = xh - x
+    e[:, un] = wrap(e[:, un])
+    return {"eps": float(np.linalg.norm(z - zt, axis=-1).max()),
+            "eps_star": float(np.linalg.norm(e, axis=-1).max()),
+            "eps_star_y": float(np.abs(e[:, meas]).max()),
+            "eps_star_y_per_sensor": np.abs(e[:, meas]).max(0).tolist()}
+
+
+# ----------------------------------------------------------------------------- r_Δ
+def differentiated(r: np.ndarray, dt: float) -> np.ndarray:
+    """r̃(t_k) = |r(t_k) − r(t_{k−1})|/δ along the time axis −2 (eq. inc_residual-i); r̃(t_0) = 0."""
+    d = np.abs(np.diff(r, axis=-2)) / dt
+    pad = np.zeros_like(r[..., :1, :])
+    return np.concatenate([pad, d], axis=-2)
+
+
+def r_delta(r: np.ndarray, t: np.ndarray, t_c: float) -> dict:
+    """r_Δ = max over k ≥ c, trajectories j and sensors i of r̃_i^j(t_k)  (boxed eq. empirical_threshold).
+
+    ``r`` is (p, T, n_y) fault-free residuals on the grid ``t``.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    if r.ndim != 3:
+        raise ValueError(f"r: expected (trajectories, T, sensors), got shape {r.shape}")
+    if not (t[0] <= t_c < t[-1]):
+        raise ValueError(f"t_c: {t_c} s lies outside the horizon [{t[0]}, {t[-1]}) s")
+    dt = float(t[1] - t[0])
+    rt = differentiated(r, dt)
+    m = t >= t_c - 1e-12
+    val = rt[:, m]
+    j, k, i = np.unravel_index(np.argmax(val), val.shape)
+    return {"r_delta": float(val.max()), "argmax": {"trajectory": int(j), "t": float(t[m][k]), "sensor": int(i) + 1},
+            "t_c": float(t_c), "dt": dt}
+
+
+def smooth(r: np.ndarray, dt: float, tau_f: float) -> np.ndarray:
+    """First-order low-pass of r along axis −2 with time constant ``tau_f`` (exact discretisation)."""
+    if tau_f <= 0:
+        return r
+    a = np.exp(-dt / tau_f)
+    from scipy.signal import lfilter
+    zi = (a * r[..., :1, :])
+    return lfilter([1 - a], [1, -a], r, axis=-2, zi=zi)[0]
+
+
+# ----------------------------------------------------------------------------- thresholds artefact
+def save_thresholds(directory, thresholds: dict, config: dict) -> Path:
+    """Write ``thresholds.json`` beside the observer's weights, with the configuration it holds for."""
+    p = Path(directory) / "thresholds.json"
+    atomic_write_json(p, {"config": config, "hash": config_hash(config), "thresholds": thresholds})
+    return p
+
+
+def load_thresholds(directory, expect: dict | None = None) -> dict:
+    """Load thresholds; refuse them when ``expect`` differs from the configuration they were made for."""
+    p = require(Path(directory) / "thresholds.json", "thresholds")
+    d = json.loads(p.read_text())
+    check_config(expect, d["config"], f"thresholds {p}")
+    return d["thresholds"]
