@@ -11,9 +11,9 @@ PROFILE = yaml.safe_load(importlib.resources.files("kkl_fdi").joinpath("profiles
 
 
 @pytest.mark.notebooks
-def test_notebooks_1_to_3_and_performance(tmp_path, monkeypatch):
+def test_all_notebooks_on_tiny_profile(tmp_path, monkeypatch):
     art = tmp_path / "art"
-    for name in ("01_model", "02_data", "03_observer", "90_performance"):
+    for name in ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "90_performance"):
         out = tmp_path / f"{name}.ipynb"
         # run from an unrelated working directory: notebooks must not depend on it
         pm.execute_notebook(ROOT / "notebooks" / f"{name}.ipynb", out, cwd=str(tmp_path),
@@ -22,3 +22,6 @@ def test_notebooks_1_to_3_and_performance(tmp_path, monkeypatch):
         assert out.exists()
     assert (art / "observers" / "default.json").exists()
     assert (art / "observers" / "paper" / "weights.pt").exists()
+    import json
+    th = json.loads((art / "observers" / "geometry" / "thresholds.json").read_text())
+    assert set(th) == {"detection", "isolation"}

@@ -21,7 +21,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 BUILD = ROOT / "_build"
 #: Notebooks in dependency order (each loads the artefacts of the ones before it).
-PIPELINE = ["01_model", "02_data", "03_observer", "90_performance"]
+PIPELINE = ["01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "90_performance"]
 MATHJAX = "mathjax@3.2.2"
 
 

@@ -142,16 +142,63 @@ def smooth(r: np.ndarray, dt: float, tau_f: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- thresholds artefact
-def save_thresholds(directory, thresholds: dict, config: dict) -> Path:
-    """Write ``thresholds.json`` beside the observer's weights, with the configuration it holds for."""
+def save_thresholds(directory, section: str, values: dict, config: dict) -> Path:
+    """Write one section ('detection' or 'isolation') of ``thresholds.json`` beside the observer's
+    weights, with the configuration it was computed for; other sections are kept."""
     p = Path(directory) / "thresholds.json"
-    atomic_write_json(p, {"config": config, "hash": config_hash(config), "thresholds": thresholds})
+    if not (Path(directory) / "config.json").exists():
+        raise ValueError(f"directory: {directory} holds no observer (config.json missing)")
+    d = json.loads(p.read_text()) if p.exists() else {}
+    d[section] = {"config": config, "hash": config_hash(config), "values": values}
+    atomic_write_json(p, d)
     return p
 
 
-def load_thresholds(directory, expect: dict | None = None) -> dict:
-    """Load thresholds; refuse them when ``expect`` differs from the configuration they were made for."""
+def load_thresholds(directory, section: str, expect: dict | None = None) -> dict:
+    """Load one section; refuse it when ``expect`` differs from the configuration it was made for."""
     p = require(Path(directory) / "thresholds.json", "thresholds")
     d = json.loads(p.read_text())
-    check_config(expect, d["config"], f"thresholds {p}")
-    return d["thresholds"]
+    if section not in d:
+        raise ValueError(f"section: {p} has no {section!r} thresholds; run "
+                         f"{'notebooks/04_bounds.ipynb' if section == 'detection' else 'notebooks/05_isolation.ipynb'}")
+    check_config(expect, d[section]["config"], f"thresholds {p} [{section}]")
+    return d[section]["values"]
+
+
+# ----------------------------------------------------------------------------- the whole chain
+def psi_estimate(x_noisy: np.ndarray, x_clean: np.ndarray, t: np.ndarray) -> dict:
+    """ψ(w̄) of Assumption 1(ii): max_t ‖x(t; x0, w) − x(t; x0, 0)‖ over trajectories, and its growth."""
+    d = np.linalg.norm(x_noisy - x_clean, axis=-1)  # (P, T)
+    return {"psi": float(d.max()), "growth": d.max(0)}
+
+
+def detection_constants(obs, test, test_noisy, lip: dict, v_bar: float, w_bar: float) -> dict:
+    """Every constant of eq. (taui) and τ_i per sensor, corrected and as printed.
+
+    ``lip`` holds upper bounds: 'l_theta', 'l_eta' (T* as a whole, may be ∞) and 'l_yhat' (the map
+    z ↦ ŷ = h(T*(z))). The corrected τ_i uses ℓ_{h_i}ℓ_η → ℓ_ŷ and ℓ_{h_i}ε̂* → ε̂*_{y,i}; the printed τ_i
+    uses ε̂* and no ℓ_η, exactly as eq. (taui).
+    """
+    if test is None or test_noisy is None:
+        raise ValueError("test: thresholds need the saved noise-free and noisy test sets "
+                         "(notebooks/02_data.ipynb)")
+    if not v_bar > 0:
+        raise ValueError(f"v_bar: the noise bound must be > 0, got {v_bar}")
+    if not w_bar > 0:
+        raise ValueError(f"w_bar: the noise bound must be > 0, got {w_bar}")
+    sysm, des = obs.system, obs.design
+    ch = des.checks()
+    C = sysm.output_matrix()
+    l_h = float(np.linalg.norm(C, 2))
+    l_hi = [float(np.linalg.norm(C[i])) for i in range(sysm.n_y)]
+    eps = approximation_errors(obs, test)
+    psi = psi_estimate(test_noisy.x, test.x, test.t)["psi"]
+    k, c, nb, ny = ch["kappa_V"], ch["c"], ch["norm_B"], sysm.n_y
+    tau_c = [tau(v_bar, 1.0, eps["eps_star_y_per_sensor"][i], lip["l_yhat"], k, c, nb, l_h, psi, ny)
+             for i in range(ny)]
+    tau_p = [tau(v_bar, l_hi[i], eps["eps_star"], 1.0, k, c, nb, l_h, psi, ny, printed=True)
+             for i in range(ny)]
+    return {"l_h": l_h, "l_hi": l_hi, "kappa_V": k, "c": c, "norm_B": nb, "psi": psi, "v_bar": v_bar,
+            "w_bar": w_bar, **eps, **lip, "tau": tau_c, "tau_printed": tau_p,
+            "prop1": prop1_bound(1.0, lip["l_theta"], lip["l_eta"], eps["eps"], eps["eps_star"], v_bar),
+            "contraction": bool(lip["l_theta"] * lip["l_eta"] < 1)}

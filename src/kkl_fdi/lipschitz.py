@@ -65,7 +65,7 @@ def sampled_lower_bound(fn, points: torch.Tensor, chunk: int = 512) -> float:
     best = 0.0
     for i in range(0, len(points), chunk):
         J = vmap(jacrev(fn))(points[i:i + chunk])
-        best = max(best, float(torch.linalg.matrix_norm(J, ord=2).max()))
+        best = max(best, float(torch.linalg.matrix_norm(J.detach(), ord=2).max()))
     return best
 
 
@@ -121,3 +121,24 @@ def output_fn(model, output: str = "full"):
     if output == "measured":
         return lambda u: model(u)[..., meas]
     return lambda u: model(u)
+
+
+def lipschitz_table(obs, x: np.ndarray, z: np.ndarray) -> dict:
+    """Three figures (spectral product, averaged bound, sampled lower bound) for T_θ, T*_η and z ↦ ŷ.
+
+    ``x``, ``z`` are sample points (test pairs); the maps are evaluated in float64.
+    """
+    Td, Tsd = _double(obs.T), _double(obs.Tstar)
+    X = torch.as_tensor(x, dtype=torch.float64)
+    Z = torch.as_tensor(z, dtype=torch.float64)
+    rows = {}
+    for name, model, pts, out in (("T_theta", Td, X, "full"), ("T_eta_star", Tsd, Z, "full"),
+                                  ("z_to_yhat", Tsd, Z, "measured")):
+        b = map_bounds(model, out)
+        rows[name] = {**b, "sampled": sampled_lower_bound(output_fn(model, out), pts)}
+    return rows
+
+
+def _double(model):
+    import copy
+    return copy.deepcopy(model).double().eval()

@@ -152,10 +152,11 @@ class GeoTStar(_GeoCommon):
 
     def forward(self, z):
         d, sc, lev = self.raw(z)
-        x = torch.empty(*z.shape[:-1], self.n_x, dtype=z.dtype, device=z.device)
-        x[..., self.measured] = lev + d * self.d_std + self.d_mean
-        x[..., self.unmeasured] = lev[..., self.ref:self.ref + 1] + torch.atan2(sc[..., 0], sc[..., 1])
-        return x
+        meas = lev + d * self.d_std + self.d_mean
+        unmeas = lev[..., self.ref:self.ref + 1] + torch.atan2(sc[..., 0], sc[..., 1])
+        order = self.measured + self.unmeasured  # out-of-place, so vmap/jacrev can trace it
+        inv = [order.index(j) for j in range(self.n_x)]
+        return torch.cat([meas, unmeas], -1)[..., inv]
 
     def loss(self, x, z):
         d, sc, lev = self.raw(z)

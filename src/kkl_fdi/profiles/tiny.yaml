@@ -21,3 +21,11 @@
   n_samples: 400
   n_ivp: 1
   pde_batch: 16
+04_bounds:
+  n_lip: 50
+  eval_seeds: [11]
+05_isolation:
+  calib_seeds: [21]
+  eval_seeds: [31]
+  noise_levels: [0.0, 0.02]
+  subsample: [1, 2]
