@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: book test env clean
+.PHONY: book test env clean site-check
 
 env: $(STAMP)
 
@@ -21,6 +21,11 @@ book: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# The built site in headless Chromium (Debian's package; installed here when missing and root).
+site-check: $(STAMP)
+	command -v chromium >/dev/null || { apt-get update -q && apt-get install -y -q chromium; }
+	$(PY) tools/check_site.py _build/html
 
 clean:
 	rm -rf _build

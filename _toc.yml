@@ -12,6 +12,16 @@ parts:
       - file: book/theory
       - file: notebooks/04_bounds
       - file: notebooks/05_isolation
+  - caption: Fault detection and isolation (Fig. 2)
+    chapters:
+      - file: notebooks/07_fig2
+        sections:
+          - file: notebooks/06_case_a
+          - file: notebooks/06_case_b
+          - file: notebooks/06_case_c
+          - file: notebooks/06_case_d
+          - file: notebooks/06_case_e
+      - file: book/cli
   - caption: Reference
     chapters:
       - file: notebooks/90_performance

@@ -13,11 +13,14 @@ PROFILE = yaml.safe_load(importlib.resources.files("kkl_fdi").joinpath("profiles
 @pytest.mark.notebooks
 def test_all_notebooks_on_tiny_profile(tmp_path, monkeypatch):
     art = tmp_path / "art"
-    for name in ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "90_performance"):
+    jobs = [(n, n, {}) for n in ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation")]
+    jobs += [(f"06_case_{c}", "06_fault_case", {"case": c}) for c in "abcde"]
+    jobs += [("07_fig2", "07_fig2", {}), ("90_performance", "90_performance", {})]
+    for name, src, params in jobs:
         out = tmp_path / f"{name}.ipynb"
         # run from an unrelated working directory: notebooks must not depend on it
-        pm.execute_notebook(ROOT / "notebooks" / f"{name}.ipynb", out, cwd=str(tmp_path),
-                            parameters={**PROFILE.get(name, {}), "artifacts": str(art)},
+        pm.execute_notebook(ROOT / "notebooks" / f"{src}.ipynb", out, cwd=str(tmp_path),
+                            parameters={**PROFILE.get(src, {}), **params, "artifacts": str(art)},
                             kernel_name="python3", progress_bar=False)
         assert out.exists()
     assert (art / "observers" / "default.json").exists()
@@ -25,3 +28,4 @@ def test_all_notebooks_on_tiny_profile(tmp_path, monkeypatch):
     import json
     th = json.loads((art / "observers" / "geometry" / "thresholds.json").read_text())
     assert set(th) == {"detection", "isolation"}
+    assert (art / "fdi" / "case_e.json").exists()

@@ -20,22 +20,52 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 BUILD = ROOT / "_build"
-#: Notebooks in dependency order (each loads the artefacts of the ones before it).
-PIPELINE = ["01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "90_performance"]
+#: Notebooks in dependency order (each loads the artefacts of the ones before it). The fault-case
+#: template is expanded from notebooks/fig2_cases.yml where "06_fault_case" stands.
+PIPELINE = ["01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "06_fault_case",
+            "07_fig2", "90_performance"]
+
+
+def jobs(names):
+    """(output name, source notebook, parameters) for each notebook to execute, in order."""
+    out = []
+    for name in names:
+        if name == "06_fault_case":
+            for case in yaml.safe_load((ROOT / "notebooks" / "fig2_cases.yml").read_text()):
+                out.append((case["name"], name, case.get("parameters", {})))
+        else:
+            out.append((name, name, {}))
+    return out
 MATHJAX = "mathjax@3.2.2"
 
 
 def execute(names, profile: dict, kernel: str) -> None:
     out = BUILD / "executed" / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
-    for name in names:
+    for name, src, params in jobs(names):
         t0 = time.perf_counter()
         print(f"[book] papermill {name} ...", flush=True)
-        pm.execute_notebook(ROOT / "notebooks" / f"{name}.ipynb", out / f"{name}.ipynb",
-                            parameters={**profile.get("all", {}), **profile.get(name, {})},
+        pm.execute_notebook(ROOT / "notebooks" / f"{src}.ipynb", out / f"{name}.ipynb",
+                            parameters={**profile.get("all", {}), **profile.get(src, {}), **params},
                             cwd=str(out), kernel_name=kernel, progress_bar=False,
                             request_save_on_cell_execute=False)
+        if src == "06_fault_case":
+            retitle(out / f"{name}.ipynb", params)
         print(f"[book] {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def retitle(path: Path, params: dict) -> None:
+    """Give an executed fault-case page the title of its case instead of the template's."""
+    import nbformat
+    from kkl_fdi.faults import FIG2_CASES
+    nb = nbformat.read(path, as_version=4)
+    case = params.get("case", "a")
+    title = params.get("title") or FIG2_CASES.get(case, {}).get("title", "custom faults")
+    cell = next(c for c in nb.cells if c.cell_type == "markdown")
+    lines = cell.source.splitlines()
+    lines[0] = f"# Fig. 2 ({case}): {title}"
+    cell.source = "\n".join(lines)
+    nbformat.write(nb, path)
 
 
 def mathjax(static: Path) -> None:

@@ -22,7 +22,7 @@ from .utils import wrap
 NAN_POLICIES = ("hold", "skip")
 
 
-def uniform_dt(t, rtol: float = 1e-6) -> float:
+def uniform_dt(t, rtol: float = 1e-4) -> float:
     """The sample spacing of a uniform grid ``t`` (dt comes from the data)."""
     t = np.asarray(t, dtype=np.float64)
     if t.ndim != 1 or t.size < 2:

@@ -64,3 +64,29 @@ def loss_curves(histories: dict):
     axes[0, 0].legend()
     fig.tight_layout()
     return fig
+
+
+def fig2_column(axes, t, y, y_hat, phi, zeta, r, dr, tau, r_delta, faulty=(), title=None):
+    """One column of Fig. 2: (1) measured y and estimated ŷ, (2) fault signals, (3) r_i with τ_i,
+    (4) r̃_i with r_Δ. ``faulty`` holds 1-based sensor numbers to highlight."""
+    n = y.shape[-1]
+    colors = [f"C{i}" for i in range(n)]
+    for i in range(n):
+        axes[0].plot(t, y[:, i], color=colors[i], lw=0.8, label=f"y{i + 1}")
+        axes[0].plot(t, y_hat[:, i], color=colors[i], lw=0.8, ls="--")
+        lw = 1.4 if (i + 1) in faulty else 0.6
+        axes[1].plot(t, zeta[:, i] + (1 - phi[:, i]) * np.nan_to_num(0.0), color=colors[i], lw=lw)
+        if np.any(phi[:, i] == 0):
+            axes[1].plot(t, 1 - phi[:, i], color=colors[i], lw=lw, ls=":", label=f"1−φ{i + 1}")
+        axes[2].plot(t, r[:, i], color=colors[i], lw=0.7)
+        axes[2].axhline(np.asarray(tau)[i], color=colors[i], ls="--", lw=0.6)
+        axes[3].semilogy(t[1:], np.maximum(dr[1:, i], 1e-6), color=colors[i], lw=0.6)
+    axes[3].axhline(r_delta, color="black", ls="--", lw=1.0, label="r_Δ")
+    axes[0].set_ylabel("y, ŷ [rad]")
+    axes[1].set_ylabel("fault ζ, 1−φ")
+    axes[2].set_ylabel("r_i (τ_i dashed)")
+    axes[3].set_ylabel("r̃_i")
+    axes[3].set_xlabel("t [s]")
+    axes[3].set_ylim(1e-3, None)
+    if title:
+        axes[0].set_title(title, fontsize=9)

@@ -24,8 +24,11 @@
 04_bounds:
   n_lip: 50
   eval_seeds: [11]
+  calib_seeds: [5]
 05_isolation:
   calib_seeds: [21]
   eval_seeds: [31]
   noise_levels: [0.0, 0.02]
   subsample: [1, 2]
+06_fault_case:
+  t_end: 16.0

@@ -1,0 +1,170 @@
+import json
+
+import numpy as np
+import pytest
+
+from kkl_fdi import KKLObserver, ObserverDesign, bounds, kuramoto
+from kkl_fdi.cli import main
+from kkl_fdi.data import generate
+from kkl_fdi.faults import FIG2_CASES, Fault, apply, make_faults
+from kkl_fdi.fdi import Detector, score_case
+from kkl_fdi.scenario import simulate_case
+from kkl_fdi.training import train
+
+T_GRID = np.arange(0, 3000) * 0.01
+
+
+def test_bias_and_failure_shapes():
+    z = Fault("bias", 2, onset=5.0, magnitude=0.7).zeta(T_GRID)
+    assert np.all(z[T_GRID < 5] == 0) and np.all(z[T_GRID >= 5] == 0.7)
+    phi = Fault("failure", 1, onset=10.0).phi(T_GRID)
+    assert np.all(phi[T_GRID < 10] == 1) and np.all(phi[T_GRID >= 10] == 0)
+
+
+def test_sigmoid_is_continuous_zero_at_onset_and_reaches_magnitude():
+    f = Fault("sigmoid", 1, onset=5.0, magnitude=2.0, rate=2.0)
+    z = f.zeta(T_GRID)
+    assert np.all(z[T_GRID <= 5.0] == 0)
+    assert np.max(np.abs(np.diff(z))) < 0.02          # no jump anywhere
+    assert z[-1] == pytest.approx(2.0, rel=1e-3)
+    assert np.all(np.diff(z[T_GRID >= 5]) >= -1e-12)  # monotone
+
+
+@pytest.mark.parametrize("kind", ["noise", "sinusoid"])
+def test_growing_amplitude(kind):
+    f = Fault(kind, 3, onset=5.0, magnitude=5.0, rate=0.1, frequency=1.0, seed=1)
+    z = f.zeta(T_GRID)
+    assert np.all(z[T_GRID < 5] == 0)
+    stat = np.std if kind == "noise" else (lambda a: np.abs(a).max())
+    early = stat(z[(T_GRID >= 5) & (T_GRID < 7)])
+    late = stat(z[(T_GRID >= 20)])
+    assert early < 1.2 and 4.0 < late < 6.0     # amplitude grows from 0 to 5 over 1/rate = 10 s
+    if kind == "sinusoid":
+        assert late == pytest.approx(5.0, rel=1e-3)
+
+
+def test_faults_compose_and_validate():
+    t = T_GRID
+    y0 = np.ones((t.size, 5))
+    y, phi, zeta = apply(t, y0, make_faults(FIG2_CASES["b"]["faults"]))
+    assert np.all(y[t < 5] == 1)
+    assert np.all(y[(t >= 5), 0] == 2) and np.all(y[(t >= 5) & (t < 15), 4] == 1) and np.all(y[t >= 15, 4] == 2)
+    y, *_ = apply(t, y0, [Fault("failure", 4, onset=10.0)])
+    assert np.all(y[t >= 10, 3] == 0) and np.all(y[:, 2] == 1)
+    for kw, name in ((dict(kind="spike", sensor=1), "kind"), (dict(kind="bias", sensor=0), "sensor"),
+                     (dict(kind="sigmoid", sensor=1, rate=0), "rate"), (dict(kind="bias", sensor=1, onset=-1), "onset")):
+        with pytest.raises(ValueError, match=name):
+            Fault(**kw)
+    with pytest.raises(ValueError, match="sensor"):
+        apply(t, y0, [Fault("bias", 6)])
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    """A small trained observer with thresholds calibrated on one clean run."""
+    d = tmp_path_factory.mktemp("model")
+    system, design = kuramoto(), ObserverDesign(10, 5)
+    ds = generate(system, design, 3, 1, t_end=8.0, n_samples=1067, burn_in=1.0)
+    T, Ts, *_ = train(system, design, ds, "geometry", epochs=3, hidden=32, layers=2, pde_batch=32,
+                      progress=False, seed=0)
+    obs = KKLObserver(system, design, "geometry", T, Ts, {"dt": ds.dt})
+    obs.save(d / "obs")
+    clean = simulate_case(system, design, [], sigma=0.0, seed=5, t_end=8.0, dt=ds.dt)
+    r = np.abs(clean["y"] - obs.estimate(clean["t"], clean["y"]).y_hat)[clean["t"] >= 1.0]
+    tau = (3 * r.max(0) + 0.05).tolist()
+    dr = np.abs(np.diff(r, axis=0)).max() / ds.dt
+    bounds.save_thresholds(d / "obs", "detection", {"tau_empirical": tau, "tau_printed": tau, "tau": tau}, {})
+    bounds.save_thresholds(d / "obs", "isolation", {"r_delta": 3 * dr + 5.0, "r_delta_paper": 3 * dr + 5.0,
+                                                    "t_c": 1.0}, {})
+    return d / "obs", obs
+
+
+def test_detection_fires_on_step_not_on_clean(model):
+    path, obs = model
+    det = Detector.from_thresholds(obs, path)
+    clean = simulate_case(obs.system, obs.design, [], sigma=0.0, seed=5, t_end=8.0, dt=obs.meta["dt"])
+    assert det.run(clean["t"], clean["y"]).detection_time is None
+    faulty = simulate_case(obs.system, obs.design, [Fault("bias", 2, onset=4.0, magnitude=3.0)], sigma=0.0,
+                           seed=5, t_end=8.0, dt=obs.meta["dt"])
+    res = det.run(faulty["t"], faulty["y"])
+    assert res.detection_time is not None and 4.0 <= res.detection_time < 4.1
+    assert 2 in res.isolation_times and res.isolation_times[2] == pytest.approx(4.0, abs=0.02)
+    sc = score_case(res, {2: 4.0})
+    assert sc["sensors"][2]["isolated_at_onset"] and sc["detection_delay"] < 0.1
+
+
+def test_online_equals_whole_record_and_nan(model):
+    path, obs = model
+    det = Detector.from_thresholds(obs, path)
+    faults = [Fault("bias", 1, onset=3.0), Fault("bias", 5, onset=6.0)]
+    sim = simulate_case(obs.system, obs.design, faults, sigma=0.02, seed=3, t_end=8.0,
+                        dt=obs.meta["dt"])
+    full = det.run(sim["t"], sim["y"])
+    on = det.online(obs.meta["dt"])
+    steps = [on.step(tk, yk) for tk, yk in zip(sim["t"], sim["y"])]
+    np.testing.assert_allclose(np.stack([s.r for s in steps]), full.r, atol=1e-4)
+    assert np.array_equal(np.array([s.detected for s in steps]), full.detected)
+    assert np.array_equal(np.stack([s.isolated for s in steps]), full.isolated)
+    assert on.summary() == full.summary()
+    # a NaN sample: flagged, held, never poisons the state
+    on2 = det.online(obs.meta["dt"])
+    for k, (tk, yk) in enumerate(zip(sim["t"][:300], sim["y"][:300])):
+        yk = yk.copy()
+        if k == 150:
+            yk[:] = np.nan
+        s = on2.step(tk, yk)
+        if k == 150:
+            assert s.missing
+        assert np.all(np.isfinite(s.r))
+    assert np.all(np.isfinite(on2.obs.z))
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_cli_round_trip(model, tmp_path, capsys):
+    path, obs = model
+    out_in, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    assert main(["simulate", "--case", "a", "-o", str(out_in), "--model", str(path), "--t-end", "12",
+                 "--sigma", "0", "--seed", "5"]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(out_in), "-o", str(out), "--model", str(path)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["detected_at"] is not None and res["detected_at"] >= 10.0
+    assert "4" in res["isolated"]
+    header = out.read_text().splitlines()[0].split(",")
+    assert header == ["t"] + [f"r{i}" for i in range(1, 6)] + [f"dr{i}" for i in range(1, 6)] + ["detected"] + \
+        [f"isolated{i}" for i in range(1, 6)]
+    assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=2", "-o", str(out_in),
+                 "--model", str(path), "--t-end", "8"]) == 0
+
+
+@pytest.mark.parametrize("content,msg", [
+    ("", "empty"),
+    ("t,y1,y2,y3,y4\n0,1,2,3,4\n", "missing column"),
+    ("t,y1,y2,y3,y4,y5,y6\n0,1,2,3,4,5,6\n", "unexpected column"),
+    ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0.0075019,1,abc,3,4,5\n", "not a number"),
+    ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0,1,2,3,4,5\n", "increasing"),
+    ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0.01,1,2,3,4,5\n", "spacing"),
+])
+def test_cli_errors(model, tmp_path, capsys, content, msg):
+    path, _ = model
+    out = tmp_path / "out.csv"
+    assert main(["detect", str(_write(tmp_path / "in.csv", content)), "-o", str(out), "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and err.count("\n") == 1 and "INPUT" in err
+    assert not out.exists()
+
+
+def test_cli_model_without_thresholds(model, tmp_path, capsys):
+    path, obs = model
+    bare = tmp_path / "bare"
+    obs.save(bare)
+    src = _write(tmp_path / "in.csv", "t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n")
+    assert main(["detect", str(src), "-o", str(tmp_path / "o.csv"), "--model", str(bare)]) == 2
+    assert "thresholds" in capsys.readouterr().err
+    assert not (tmp_path / "o.csv").exists()
+    assert main(["simulate", "--case", "z", "-o", str(tmp_path / "x.csv"), "--model", str(path)]) == 2
+    assert main(["simulate", "--fault", "kind=bias,sensor=one", "-o", str(tmp_path / "x.csv"), "--model", str(path)]) == 2
