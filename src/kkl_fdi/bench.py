@@ -87,3 +87,21 @@ def pde_step(batch: int = 256, repeat: int = 3) -> dict:
     t_vmap = _best(vmap_step, repeat)
     return {"batch": batch, "jvp_s": t_jvp, "full_jacobian_s": t_full, "vmap_jacobian_s": t_vmap,
             "ratio_full": t_full / t_jvp, "ratio_vmap": t_vmap / t_jvp}
+
+
+def detector_speed(obs, n_online: int = 2000, n_record: int = 4000, repeat: int = 3) -> dict:
+    """Online detector cost per sample and offline detection of one record, for a trained observer."""
+    from .fdi import Detector
+    from .scenario import simulate_case
+    dt = obs.meta.get("dt", 30.0 / 3999)
+    sim = simulate_case(obs.system, obs.design, [], sigma=0.02, seed=0, t_end=dt * (n_record - 1), dt=dt)
+    det = Detector(obs, np.ones(obs.system.n_y), 10.0)
+    t_off = _best(lambda: det.run(sim["t"], sim["y"]), repeat)
+
+    def online():
+        on = det.online(dt)
+        for k in range(n_online):
+            on.step(sim["t"][k], sim["y"][k])
+    t_on = _best(online, 1) / n_online
+    return {"offline_record_s": t_off, "n_record": int(sim["t"].size), "online_per_sample_s": t_on,
+            "realtime_factor": dt / t_on, "dt": dt}
