@@ -17,19 +17,14 @@ import torch
 from .artifacts import (atomic_dir, atomic_write_json, check_config, config_hash, require)
 from .data import system_and_design
 from .models import VARIANTS, build_maps
-from .utils import wrap
+from .utils import time_steps, wrap
 
 NAN_POLICIES = ("hold", "skip")
 
 
 def uniform_dt(t, rtol: float = 1e-4) -> float:
     """The sample spacing of a uniform grid ``t`` (dt comes from the data)."""
-    t = np.asarray(t, dtype=np.float64)
-    if t.ndim != 1 or t.size < 2:
-        raise ValueError("t: need a 1-D time grid with at least 2 samples")
-    d = np.diff(t)
-    if np.any(d <= 0):
-        raise ValueError("t: must be strictly increasing")
+    d = time_steps(t)
     dt = float(np.mean(d))
     if np.max(np.abs(d - dt)) > rtol * max(dt, 1e-300) + 1e-12:
         raise ValueError(f"t: samples must be equally spaced (spacing varies by {np.ptp(d):.3g} s)")

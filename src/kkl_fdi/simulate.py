@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .utils import default_device
+from .utils import default_device, time_steps
 
 
 def time_grid(t_end: float = 30.0, n_samples: int = 4000, t_start: float = 0.0) -> np.ndarray:
@@ -32,11 +32,7 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     if sigma_w < 0:
         raise ValueError(f"sigma_w: noise level must be ≥ 0, got {sigma_w}")
     t = np.asarray(t, dtype=np.float64)
-    if t.ndim != 1 or t.size < 2:
-        raise ValueError("t: need a 1-D grid of at least 2 samples")
-    dts = np.diff(t)
-    if np.any(dts <= 0):
-        raise ValueError("t: must be strictly increasing")
+    dts = time_steps(t)
     dev = default_device(device)
     x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
     if x0.shape[-1] != system.n_x:

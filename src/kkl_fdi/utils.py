@@ -33,3 +33,15 @@ def check_nonneg(name: str, value: float) -> float:
     if not value >= 0:
         raise ValueError(f"{name}: must be ≥ 0, got {value}")
     return value
+
+
+def time_steps(t) -> np.ndarray:
+    """The steps of a time grid ``t``; ``ValueError`` naming ``t`` unless it is 1-D, ≥ 2 samples and
+    strictly increasing."""
+    t = np.asarray(t, dtype=np.float64)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError("t: need a 1-D time grid with at least 2 samples")
+    d = np.diff(t)
+    if np.any(d <= 0):
+        raise ValueError("t: must be strictly increasing")
+    return d
