@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from kkl_fdi import KKLObserver, ObserverDesign, kuramoto, pipeline
+from kkl_fdi import KKLObserver, pipeline
 from kkl_fdi.artifacts import MissingArtifactError, atomic_dir
 from kkl_fdi.data import Dataset, generate
 from kkl_fdi.models import build_maps, fit_stats

@@ -8,7 +8,6 @@ to _build/html/. The source tree is left untouched (committed notebooks keep no 
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import subprocess
 import sys

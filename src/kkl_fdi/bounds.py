@@ -75,15 +75,6 @@ def tau(v_bar, l_hi, eps_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, printed: 
     return float(v_bar + l_hi * (eps_star + gain * kappa / c * norm_B * (l_h * psi + np.sqrt(n_y) * v_bar)))
 
 
-def prop2_bound(t, v_bar, l_hi, xi_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, z0_err,
-                printed: bool = False):
-    """Time-varying bound of Prop. 2 (corrected unless ``printed``)."""
-    t = np.asarray(t, dtype=np.float64)
-    gain = 1.0 if printed else l_eta
-    return v_bar + l_hi * (xi_star + l_eta * kappa * np.exp(-c * t) * z0_err
-                           + gain * kappa / c * norm_B * (1 - np.exp(-c * t)) * (l_h * psi + np.sqrt(n_y) * v_bar))
-
-
 # ----------------------------------------------------------------------------- approximation errors
 def approximation_errors(obs, ds) -> dict:
     """ε̂ = max‖z − T_θ(x)‖, ε̂* = max‖x − T*_η(z)‖ over the post-burn-in test pairs.

@@ -109,7 +109,6 @@ def _atomic_csv(path: Path, header, rows: np.ndarray, fmt) -> None:
 
 
 def cmd_detect(a) -> int:
-    from .bounds import load_thresholds  # noqa: F401
     from .fdi import Detector
     model = _model_dir(a.model)
     obs = _load(model)

@@ -96,7 +96,7 @@ def map_bounds(model, output: str = "full") -> dict:
         if output != "measured":
             return {"spectral": float("inf"), "averaged": float("inf")}
         # ŷ_i = ℓ_i(z) + σ_d d_i(q(z), sin/cos(ℓ_k − ℓ_ref)) + μ_d, with q = (z − L(z)G)/σ_q.
-        n_y, n_z, m = model.n_y, model.n_z, model.m
+        n_y, n_z = model.n_y, model.n_z
         w = model.readout.numpy()
         Lmat = np.zeros((n_y, n_z))
         for i in range(n_y):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .artifacts import artifacts_dir, atomic_write_json, check_config, config_hash, require
+from .artifacts import artifacts_dir, atomic_write_json, config_hash, require
 from .data import Dataset, system_and_design
 from .design import ObserverDesign
 from .observer import KKLObserver
@@ -66,7 +66,3 @@ def load_observer(variant: str | None = None, root=None, expect: dict | None = N
     variant = variant or default_variant(root)
     return KKLObserver.load(observer_dir(variant, root), expect=expect)
 
-
-def check_setup(cfg: dict, setup: dict, what: str) -> None:
-    """Refuse an artefact built for another system or design than the current setup."""
-    check_config({"system": setup["system"], "design": setup["design"]}, cfg, what)
