@@ -72,7 +72,8 @@ class PaperTStar(_Base):
             _buf(self, k, stats[k])
 
     def forward(self, z):
-        return self.net((z - self.z_mean) / self.z_std) * self.x_std + self.x_mean
+        # inputs may be float64 (inference): standardise in that precision, run the net in its own
+        return self.net(((z - self.z_mean) / self.z_std).to(self.z_std.dtype)) * self.x_std + self.x_mean
 
     def loss(self, x, z):
         return (((self(z) - x) / self.x_std) ** 2).mean()
@@ -96,7 +97,7 @@ class _GeoCommon(_Base):
 
     def shift_free(self, z):
         """z − Σ_i ℓ_i(z) g_i: invariant to 2π shifts of measured phases and to common shifts."""
-        return z - self.levels(z) @ self.G
+        return z - self.levels(z) @ self.G.to(z.dtype)
 
     def embed_x(self, x):
         """sin, cos of x_j − x_ref for j ≠ ref: a function on the torus modulo common shifts."""
@@ -116,7 +117,7 @@ class GeoT(_GeoCommon):
         _buf(self, "p_std", stats["p_std"])
 
     def linear_part(self, x):
-        return x[..., self.measured] @ self.G
+        return x[..., self.measured] @ self.G.to(x.dtype)
 
     def forward(self, x):
         return self.linear_part(x) + self.net(self.embed_x(x)) * self.p_std + self.p_mean
@@ -144,8 +145,10 @@ class GeoTStar(_GeoCommon):
         return torch.cat([q, torch.sin(dl), torch.cos(dl)], -1), lev
 
     def raw(self, z):
+        # z may be float64 (inference): ℓ(z) and z − Σℓ_i g_i cancel large numbers, so they are formed in
+        # the input's precision; the network runs in its own (float32)
         feats, lev = self.features(z)
-        out = self.net(feats)
+        out = self.net(feats.to(self.q_std.dtype))
         d = out[..., :self.n_y]
         sc = out[..., self.n_y:].reshape(*out.shape[:-1], self.n_x - self.n_y, 2)
         return d, sc, lev
@@ -192,3 +195,48 @@ def build_maps(variant: str, n_x, n_y, n_z, measured, stats, design, hidden=250,
         return (GeoT(n_x, n_y, n_z, measured, stats, G, w, hidden, layers),
                 GeoTStar(n_x, n_y, n_z, measured, stats, G, w, hidden, layers))
     raise ValueError(f"variant: unknown observer variant {variant!r}; choose one of {VARIANTS}")
+
+
+def numpy_tstar(Ts: nn.Module):
+    """T*_η as a numpy function of z (..., n_z), the same arithmetic as ``Ts.forward`` on float64 input
+    (standardisation and read-outs in float64, the network in float32).
+
+    The online observer calls T* on one sample at a time, where torch's per-operation overhead (tens of
+    µs per call, a dozen calls) dominates; plain numpy on the extracted weights avoids it.
+    """
+    lin = [m for m in Ts.net if isinstance(m, nn.Linear)]
+    W = [(m.weight.detach().cpu().numpy().T.copy(), m.bias.detach().cpu().numpy().copy()) for m in lin]
+    buf = {k: v.detach().cpu().numpy() for k, v in Ts.named_buffers()}
+
+    def net(h):
+        for i, (w, b) in enumerate(W):
+            h = h @ w + b
+            if i < len(W) - 1:
+                np.maximum(h, 0.0, out=h)
+        return h
+
+    if isinstance(Ts, PaperTStar):
+        zm, zs, xm, xs = (np.asarray(buf[k], np.float64) for k in ("z_mean", "z_std", "x_mean", "x_std"))
+        return lambda z: net(((np.asarray(z, np.float64) - zm) / zs).astype(np.float32)) * xs + xm
+    if not isinstance(Ts, GeoTStar):
+        raise TypeError(f"Ts: no numpy form for {type(Ts).__name__}")
+    m, n_y, n_x, ref = Ts.m, Ts.n_y, Ts.n_x, Ts.ref
+    others = np.array([i for i in range(n_y) if i != ref])
+    meas, unmeas = np.array(Ts.measured), np.array(Ts.unmeasured)
+    n_un = n_x - n_y
+
+    G, w, qm, qs, dm, ds = (np.asarray(buf[k], np.float64) for k in ("G", "readout", "q_mean", "q_std",
+                                                                       "d_mean", "d_std"))
+
+    def f(z):
+        z = np.asarray(z, np.float64)
+        lev = w @ z.reshape(z.shape[:-1] + (m, n_y))                 # ℓ_i(z), (..., n_y)
+        q = (z - lev @ G - qm) / qs
+        dl = lev[..., others] - lev[..., ref:ref + 1]
+        out = net(np.concatenate([q, np.sin(dl), np.cos(dl)], -1).astype(np.float32)).astype(np.float64)
+        sc = out[..., n_y:].reshape(out.shape[:-1] + (n_un, 2))
+        x = np.empty(z.shape[:-1] + (n_x,))
+        x[..., meas] = lev + out[..., :n_y] * ds + dm
+        x[..., unmeas] = lev[..., ref:ref + 1] + np.arctan2(sc[..., 0], sc[..., 1])
+        return x
+    return f

@@ -58,9 +58,18 @@ class KKLObserver:
     # --------------------------------------------------------------------------- maps
     @torch.no_grad()
     def tstar(self, z: np.ndarray) -> np.ndarray:
-        """x̂ = T*_η(z) for an array (..., n_z)."""
-        zt = torch.as_tensor(np.asarray(z), dtype=torch.float32)
-        return self.Tstar(zt).double().numpy()
+        """x̂ = T*_η(z) for an array (..., n_z), in chunks of samples (memory).
+
+        z enters in float64: the read-outs of the geometry-aware T* subtract large, nearly equal numbers
+        (the phases drift to tens of rad), which float32 would round before the steep network sees them.
+        """
+        z = np.asarray(z, dtype=np.float64)
+        flat = z.reshape(-1, z.shape[-1])
+        out = np.empty((flat.shape[0], self.system.n_x))
+        step = 200_000
+        for i in range(0, flat.shape[0], step):
+            out[i:i + step] = self.Tstar(torch.as_tensor(flat[i:i + step])).double().numpy()
+        return out.reshape(z.shape[:-1] + (self.system.n_x,))
 
     @torch.no_grad()
     def t_map(self, x: np.ndarray) -> np.ndarray:
@@ -137,6 +146,8 @@ class OnlineObserver:
             raise ValueError(f"dt: must be > 0, got {dt}")
         self.obs, self.dt, self.z0, self.nan_policy = obs, float(dt), z0, nan_policy
         self.coeffs = obs.design.foh_coefficients(self.dt)
+        from .models import numpy_tstar
+        self._tstar = numpy_tstar(obs.Tstar)  # one sample at a time: numpy, no torch call overhead
         self.z = None
         self.y_prev = None
         self.n_nan = 0
@@ -151,7 +162,6 @@ class OnlineObserver:
             y = self.y_prev.copy() if self.nan_policy == "skip" else np.where(bad, self.y_prev, y)
         return y
 
-    @torch.no_grad()
     def step(self, y):
         y = self._clean(y)
         d = self.obs.design
@@ -160,7 +170,7 @@ class OnlineObserver:
         else:
             self.z = d.step(self.z, self.y_prev, y, self.coeffs)
         self.y_prev = y
-        x_hat = self.obs.tstar(self.z)
+        x_hat = self._tstar(self.z)
         return x_hat, self.obs.system.h(x_hat)
 
 
@@ -168,7 +178,8 @@ class OnlineObserver:
 def estimation_errors(obs: KKLObserver, ds, y=None, t_min: float | None = None) -> dict:
     """Errors of the observer on a dataset, for t ≥ t_min (default: the dataset's burn-in).
 
-    Unmeasured phases: error wrapped to (−π, π] (median of |e|, RMSE, 95th percentile of |e|).
+    Unmeasured states (median of |e|, RMSE, 95th percentile of |e|); phases of an oscillator network
+    are wrapped to (−π, π] first.
     Measured outputs: ŷ − h(x) (clean), unwrapped, as the residuals use it.
     """
     y = ds.y if y is None else y
@@ -176,7 +187,9 @@ def estimation_errors(obs: KKLObserver, ds, y=None, t_min: float | None = None) 
     t_min = ds.config["burn_in"] if t_min is None else t_min
     m = ds.t >= t_min - 1e-12
     un = [j for j in range(obs.system.n_x) if j not in obs.system.measured]
-    e = wrap(est.x_hat[:, m][..., un] - ds.x[:, m][..., un])
+    e = est.x_hat[:, m][..., un] - ds.x[:, m][..., un]
+    if obs.system.phase_symmetric:   # phases: on the circle; other systems: as they are
+        e = wrap(e)
     ey = est.y_hat[:, m] - ds.y_clean[:, m]
     ae = np.abs(e)
     return {"median": float(np.median(ae)), "rmse": float(np.sqrt(np.mean(e ** 2))),
