@@ -105,3 +105,17 @@ def detector_speed(obs, n_online: int = 2000, n_record: int = 4000, repeat: int 
     t_on = _best(online, 1) / n_online
     return {"offline_record_s": t_off, "n_record": int(sim["t"].size), "online_per_sample_s": t_on,
             "realtime_factor": dt / t_on, "dt": dt}
+
+
+def ukf_speed(system, n_samples: int = 400, batch: int = 100, sigma: float = 0.02, dt: float = 30.0 / 3999) -> dict:
+    """The UKF baseline's cost per sample: one record (as an online filter would run) and a batch of
+    ``batch`` records in lock-step (as the benchmark runs it)."""
+    from .scenario import simulate_case
+    from .ukf import ukf
+    sims = [simulate_case(system, None, [], sigma=sigma, seed=k, t_end=dt * (n_samples - 1), dt=dt)
+            for k in range(2)]
+    t = sims[0]["t"]
+    one = _best(lambda: ukf(system, t, sims[0]["y"], sigma_w=sigma, sigma_v=sigma), 2) / t.size
+    Y = np.stack([sims[k % 2]["y"] for k in range(batch)])
+    many = _best(lambda: ukf(system, t, Y, sigma_w=sigma, sigma_v=sigma), 1) / (t.size * batch)
+    return {"single_per_sample_s": one, "batched_per_sample_s": many, "batch": batch, "n_samples": int(t.size)}

@@ -79,7 +79,7 @@ def tau(v_bar, l_hi, eps_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, printed: 
 def approximation_errors(obs, ds) -> dict:
     """ε̂ = max‖z − T_θ(x)‖, ε̂* = max‖x − T*_η(z)‖ over the post-burn-in test pairs.
 
-    For ε̂* the unmeasured phases are compared on the circle (wrapped), the measured ones as they
+    For ε̂* the unmeasured phases of an oscillator network are compared on the circle (wrapped), the measured ones as they
     are; ``eps_star_y`` is the same maximum over the measured coordinates only (what a residual sees).
     """
     x, z = ds.pairs()
@@ -88,7 +88,8 @@ def approximation_errors(obs, ds) -> dict:
     meas = list(obs.system.measured)
     un = [j for j in range(obs.system.n_x) if j not in meas]
     e = xh - x
-    e[:, un] = wrap(e[:, un])
+    if obs.system.phase_symmetric:
+        e[:, un] = wrap(e[:, un])
     return {"eps": float(np.linalg.norm(z - zt, axis=-1).max()),
             "eps_star": float(np.linalg.norm(e, axis=-1).max()),
             "eps_star_y": float(np.abs(e[:, meas]).max()),

@@ -32,6 +32,8 @@ def trajectories(ax, t, x, nodes=None, title=None):
 def fig1(t, x_true, estimates: dict, nodes=(6, 7), t_max=20.0):
     """Fig. 1: estimated and true θ7, θ8 plotted as sin θ; one column per observer variant."""
     m = t <= t_max
+    n_x = np.asarray(x_true).shape[-1]
+    nodes = [j for j in nodes if j < n_x] or [n_x - 2, n_x - 1]  # smaller networks: the last two
     fig, axes = plt.subplots(len(nodes), len(estimates), figsize=(4.2 * len(estimates), 2.4 * len(nodes)),
                              sharex=True, squeeze=False)
     for c, (name, xh) in enumerate(estimates.items()):
@@ -90,3 +92,38 @@ def fig2_column(axes, t, y, y_hat, phi, zeta, r, dr, tau, r_delta, faulty=(), ti
     axes[3].set_ylim(1e-3, None)
     if title:
         axes[0].set_title(title, fontsize=9)
+
+
+def confusion(ax, M, title: str = ""):
+    """A confusion matrix (counts, rows true sensor, columns isolated sensor + 'none') as a heat map
+    of row fractions, with the counts written in the cells."""
+    import numpy as np
+    counts = M.to_numpy()
+    frac = counts / np.maximum(counts.sum(1, keepdims=True), 1)
+    ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    for i in range(counts.shape[0]):
+        for j in range(counts.shape[1]):
+            ax.text(j, i, str(counts[i, j]), ha="center", va="center", fontsize=7,
+                    color="white" if frac[i, j] > 0.6 else "black")
+    ax.set_xticks(range(counts.shape[1]), M.columns)
+    ax.set_yticks(range(counts.shape[0]), M.index)
+    ax.set_xlabel("isolated sensor")
+    ax.set_ylabel("true sensor")
+    ax.set_title(title, fontsize=8)
+
+
+def delay_fa(ax, cur, cls: str, methods, metric: str = "delay_median"):
+    """Median detection delay (or another column of :func:`kkl_fdi.benchmark.curve`) against the
+    false-alarm rate per fault-free run, one line per method, traced by the threshold multiplier;
+    the calibrated point (multiplier 1) is circled."""
+    for m in methods:
+        c = cur[(cur["method"] == m) & (cur["class"] == cls)].sort_values("multiplier")
+        if c.empty:
+            continue
+        line, = ax.plot(100 * c["fa_runs"], c[metric], marker=".", label=m)
+        one = c[c["multiplier"] == 1.0]
+        ax.plot(100 * one["fa_runs"], one[metric], "o", mfc="none", ms=9, color=line.get_color())
+    ax.set_xlabel("false alarms [% of fault-free runs]")
+    ax.set_ylabel({"delay_median": "median detection delay [s]", "detection": "detection rate",
+                   "isolation": "isolation accuracy"}.get(metric, metric))
+    ax.set_title(cls, fontsize=8)

@@ -151,10 +151,50 @@ def kuramoto(form: str = "authors", n: int = 10, measured=None, seed: int = 0, K
                     config=cfg)
 
 
+class Rossler(System):
+    """The Rössler system (Rössler 1976), a chaotic non-oscillator-network example:
+
+    ẋ₁ = −x₂ − x₃,  ẋ₂ = x₁ + a x₂,  ẋ₃ = b + x₃ (x₁ − c),  with (a, b, c) = (0.2, 0.2, 5.7) by default.
+    """
+
+    def __init__(self, a=0.2, b=0.2, c=5.7, measured=(0, 1), box=(-3.0, 3.0), config=None):
+        super().__init__(name="rossler", n_x=3, measured=tuple(int(i) for i in measured), box=tuple(box),
+                         phase_symmetric=False, config=config or {})
+        self.a, self.b, self.c = float(a), float(b), float(c)
+
+    def f_torch(self, x):
+        return self._f(x, torch.stack)
+
+    def f_numpy(self, x):
+        return self._f(x, np.stack)
+
+    def _f(self, x, stack):
+        x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
+        return stack([-x2 - x3, x1 + self.a * x2, self.b + x3 * (x1 - self.c)], -1)
+
+
+def rossler(a: float = 0.2, b: float = 0.2, c: float = 5.7, measured=(1, 2), box=(-3.0, 3.0)) -> Rossler:
+    """Build a Rössler system; ``measured`` holds 1-based state numbers (default y = (x₁, x₂)).
+
+    The default box [−3, 3]³ keeps the initial conditions in the attractor's basin: from [−5, 5]³ a
+    few trajectories escape to infinity (x₃ grows when x₁ > c).
+    """
+    measured = [int(m) for m in measured]
+    if not measured or any(m < 1 or m > 3 for m in measured) or len(set(measured)) != len(measured):
+        raise ValueError(f"measured: distinct state numbers in 1..3, got {measured}")
+    if not float(box[1]) > float(box[0]):
+        raise ValueError(f"box: upper bound must exceed lower bound, got {box}")
+    cfg = {"system": "rossler", "a": float(a), "b": float(b), "c": float(c), "measured": measured,
+           "box": [float(box[0]), float(box[1])]}
+    return Rossler(a, b, c, measured=[m - 1 for m in measured], box=box, config=cfg)
+
+
 def make_system(config: dict) -> System:
     """Rebuild a system from its recorded configuration (``system.config``)."""
     cfg = dict(config)
     kind = cfg.pop("system", None)
     if kind == "kuramoto":
         return kuramoto(**cfg)
-    raise ValueError(f"system: unknown system {kind!r}; known: 'kuramoto'")
+    if kind == "rossler":
+        return rossler(**cfg)
+    raise ValueError(f"system: unknown system {kind!r}; known: 'kuramoto', 'rossler'")

@@ -1,0 +1,174 @@
+"""The benchmark's metrics on hand-made alarm sequences, its parameter checks, the UKF and the bank."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from kkl_fdi import benchmark as bm
+from kkl_fdi.systems import kuramoto
+from kkl_fdi.utils import wrap
+
+
+# ------------------------------------------------------------------------------ metrics
+def test_detection_delay_on_known_sequence():
+    t = np.arange(10) * 0.5
+    alarm = np.array([0, 1, 0, 0, 0, 0, 1, 1, 0, 0], bool)   # an early alarm at 0.5 s, then 3.0 s
+    assert bm.detection_delay(alarm, t, onset=2.0, window=2.0) == pytest.approx(1.0)
+    assert bm.detection_delay(alarm, t, onset=2.0, window=0.5) is None   # 3.0 s is outside [2, 2.5]
+    assert bm.detection_delay(alarm, t, onset=0.5, window=1.0) == pytest.approx(0.0)
+    assert bm.first_alarm(alarm, t, 3.5) == pytest.approx(3.5)
+
+
+def test_false_alarm_rates_on_known_sequences():
+    a = np.zeros((4, 3600), bool)                 # 4 runs of 3600 samples of 0.25 s: 1 h in all
+    a[0, 10:20] = True                            # one episode
+    a[1, [5, 100, 101, 2000]] = True              # three episodes
+    r = bm.false_alarm_rates(a, dt=0.25)
+    assert r["per_run"] == pytest.approx(0.5)
+    assert r["episodes"] == 4
+    assert r["hours"] == pytest.approx(1.0)
+    assert r["per_hour"] == pytest.approx(4.0)
+    assert bm.alarm_episodes(np.array([1, 1, 0, 1], bool)) == 2
+    with pytest.raises(ValueError, match="alarms"):
+        bm.false_alarm_rates(np.zeros(5, bool), 0.1)
+
+
+def test_confusion_matrix_counts():
+    M = bm.confusion_matrix([1, 1, 2, 3, 3, 3], [1, 0, 2, 1, 3, None], n_y=3)
+    assert list(M.columns) == ["1", "2", "3", "none"]
+    assert M.loc["1", "1"] == 1 and M.loc["1", "none"] == 1
+    assert M.loc["3", "1"] == 1 and M.loc["3", "3"] == 1 and M.loc["3", "none"] == 1
+    assert M.to_numpy().sum() == 6
+    with pytest.raises(ValueError, match="isolated"):
+        bm.confusion_matrix([1], [4], n_y=3)
+
+
+def test_cusum_matches_its_recursion():
+    u = np.array([[0.0], [3.0], [0.0], [5.0], [0.0]])
+    g = bm.cusum(u, mu=1.0, sd=1.0, drift=0.5, start=1)
+    # e = u - 1 - 0.5 = [-1.5, 1.5, -1.5, 3.5, -1.5]; g_0 = 0 (before start)
+    assert g[:, 0].tolist() == pytest.approx([0.0, 1.5, 0.0, 3.5, 2.0])
+
+
+def test_evaluate_method_on_a_hand_made_record():
+    spec = bm.BenchmarkSpec(multipliers=[1.0, 2.0], t_start=0.0, onset_range=(2.0, 2.0), window=2.0, t_end=5.0)
+    t = np.arange(11) * 0.5
+    D = np.zeros((2, 11, 2))
+    D[0, 6, 1] = 1.5          # run 0, faulty on sensor 2 from 2.0 s: alarm at 3.0 s on sensor 2
+    D[1, 3, 0] = 3.0          # run 1, fault-free: one alarm at 1.5 s (above both multipliers)
+    rows = pd.DataFrame({"run": [0, 1], "onset": [2.0, np.nan], "sensor": [2, 0]})
+    dec = bm.evaluate_method(D, D, np.ones(2), np.ones(2), t, rows, spec).set_index(["run", "multiplier"])
+    assert dec.loc[(0, 1.0), "detected"] and dec.loc[(0, 1.0), "delay"] == pytest.approx(1.0)
+    assert dec.loc[(0, 1.0), "isolated"] == 2
+    assert not dec.loc[(0, 2.0), "detected"] and dec.loc[(0, 2.0), "isolated"] == 0
+    assert dec.loc[(1, 1.0), "fa"] and dec.loc[(1, 2.0), "fa"] and dec.loc[(1, 1.0), "episodes"] == 1
+    assert not dec.loc[(0, 1.0), "fa"]
+
+
+# ------------------------------------------------------------------------------ parameters
+@pytest.mark.parametrize("kw, name", [
+    ({"n_seeds": 0}, "n_seeds"),
+    ({"methods": ["kalman"]}, "methods"),
+    ({"magnitudes": {**bm.DEFAULT_MAGNITUDES, "noise": [-0.5]}}, "magnitudes"),
+    ({"magnitudes": {**bm.DEFAULT_MAGNITUDES, "bias": [0.0]}}, "magnitudes"),
+    ({"window": 30.0}, "window"),
+    ({"kinds": ["drift"]}, "kinds"),
+    ({"sigma": 0.0}, "sigma"),
+    ({"multipliers": [2.0]}, "multipliers"),
+    ({"sensors": [6]}, "sensors"),
+    ({"t_start": 6.0}, "t_start"),
+])
+def test_invalid_benchmark_parameters_name_the_parameter(kw, name):
+    with pytest.raises(ValueError, match=rf"^{name}:"):
+        bm.BenchmarkSpec(**kw).validate(n_y=5)
+
+
+def test_scenarios_grid_and_onsets():
+    spec = bm.BenchmarkSpec(n_seeds=2, n_fault_free=3)
+    df = bm.scenarios(spec, n_y=5)
+    faulty = df[df["kind"] != "none"]
+    n_mag = sum(len(spec.magnitudes[k]) for k in spec.kinds)
+    assert len(faulty) == 5 * 2 * n_mag and (df["kind"] == "none").sum() == 3
+    assert faulty["onset"].between(*spec.onset_range).all() and df.loc[df.kind == "none", "onset"].isna().all()
+
+
+def test_negative_bias_is_allowed():
+    spec = bm.BenchmarkSpec(magnitudes={**bm.DEFAULT_MAGNITUDES, "bias": [-0.5, 0.5]})
+    assert spec.validate(5) is spec
+
+
+# ------------------------------------------------------------------------------ UKF
+def test_ukf_converges_on_a_fault_free_run():
+    from kkl_fdi.scenario import simulate_case
+    from kkl_fdi.ukf import ukf
+    s = kuramoto()
+    sim = simulate_case(s, None, [], sigma=0.02, seed=1, t_end=10.0, dt=30 / 3999)
+    out = ukf(s, sim["t"], sim["y"], sigma_w=0.02, sigma_v=0.02)
+    late = sim["t"] > 5.0
+    un = [j for j in range(s.n_x) if j not in s.measured]
+    e = np.abs(wrap(out["x_hat"][late][:, un] - sim["x"][late][:, un]))
+    e0 = np.abs(wrap(out["x_hat"][0, un] - sim["x"][0, un]))
+    assert np.median(e) < 0.1 < np.median(e0)
+    # the innovation is white-ish with the variance the filter predicts
+    nu = out["innovation"][late]
+    ratio = np.mean(nu ** 2 / out["S_diag"][late])
+    assert 0.5 < ratio < 2.0
+
+
+def test_ukf_rejects_bad_input():
+    from kkl_fdi.ukf import ukf
+    s = kuramoto()
+    t = np.arange(5) * 0.01
+    with pytest.raises(ValueError, match="sigma_v"):
+        ukf(s, t, np.zeros((5, 5)), sigma_v=0.0)
+    with pytest.raises(ValueError, match="y:"):
+        ukf(s, t, np.zeros((5, 4)))
+
+
+# ------------------------------------------------------------------------------ bank
+def test_bank_isolates_a_large_step_on_each_sensor():
+    from kkl_fdi.bank import bank_residuals, train_bank
+    from kkl_fdi.data import generate
+    from kkl_fdi.design import ObserverDesign
+    from kkl_fdi.scenario import simulate_case
+    s = kuramoto("random", n=4, measured=[1, 2, 3], seed=3)
+    d = ObserverDesign(s.n_x, s.n_y)
+    ds = generate(s, d, 12, seed=1, t_end=15.0, n_samples=2000)
+    bank = train_bank(s, d, ds, variant="geometry", epochs=8, hidden=64, layers=2, batch_size=512,
+                      lambda_pde=0.0, noise_v=0.01)
+    bank = {k: o for k, (o, _) in bank.items()}
+    for k in (1, 2, 3):
+        sim = simulate_case(s, d, [{"kind": "bias", "sensor": k, "onset": 5.0, "magnitude": 2.5}], sigma=0.01,
+                            seed=k, t_end=10.0, dt=ds.dt)
+        r = bank_residuals(bank, s, sim["t"], sim["y"])
+        post = r[sim["t"] > 6.0].mean(0)
+        assert int(np.argmax(post)) + 1 == k, (k, post)
+
+
+# ------------------------------------------------------------------------------ a non-oscillator system
+def test_rossler_runs_through_training_and_the_benchmark():
+    """The package path (data → paper observer → UKF/KKL benchmark) on a system that is not a phase
+    network: errors are not wrapped and a large bias is caught on both sensors."""
+    from kkl_fdi.data import generate
+    from kkl_fdi.design import ObserverDesign
+    from kkl_fdi.observer import KKLObserver, estimation_errors
+    from kkl_fdi.systems import make_system, rossler
+    from kkl_fdi.training import train
+    s = rossler()
+    assert make_system(s.config).config == s.config and not s.phase_symmetric
+    d = ObserverDesign(s.n_x, s.n_y)
+    ds = generate(s, d, 8, seed=1, t_end=15.0, n_samples=2000)
+    with pytest.raises(ValueError, match="variant"):
+        train(s, d, ds, variant="geometry", epochs=1)
+    T, Ts, _, _ = train(s, d, ds, variant="paper", epochs=4, hidden=64, layers=2, batch_size=512, progress=False)
+    obs = KKLObserver(s, d, "paper", T, Ts, {"dt": ds.dt})
+    err = estimation_errors(obs, ds)
+    assert np.isfinite(err["rmse"]) and err["rmse"] > 0
+    spec = bm.BenchmarkSpec(kinds=["bias"], magnitudes={"bias": [2.0]}, n_seeds=2, n_fault_free=2, n_calib=4,
+                            t_end=10.0, onset_range=(4.0, 5.0), window=5.0, multipliers=[1.0],
+                            methods=["paper", "ukf"])
+    res = bm.run_benchmark(s, {"paper": obs}, spec, ds.dt, progress=False)
+    dec = res["decisions"]
+    ukf = dec[(dec["method"] == "ukf") & (dec["kind"] == "bias")]
+    assert len(ukf) == 4 and ukf["detected"].all() and (ukf["isolated"] == ukf["sensor"]).all()
+    with pytest.raises(ValueError, match="methods"):
+        bm.run_benchmark(s, {"paper": obs}, bm.BenchmarkSpec(methods=["geometry"]), ds.dt)
