@@ -22,6 +22,23 @@ parts:
           - file: notebooks/06_case_d
           - file: notebooks/06_case_e
       - file: book/cli
+  - caption: Beyond the paper
+    chapters:
+      - file: book/beyond
+        sections:
+          - file: notebooks/08_bank
+          - file: notebooks/09_benchmark_sigma_0.02
+          - file: notebooks/09_benchmark_sigma_0.01
+      - file: book/systems
+        sections:
+          - file: notebooks/sys_kuramoto6_01_model
+          - file: notebooks/sys_kuramoto6_02_data
+          - file: notebooks/sys_kuramoto6_03_observer
+          - file: notebooks/sys_kuramoto6_04_bounds
+          - file: notebooks/sys_kuramoto6_05_isolation
+          - file: notebooks/sys_kuramoto6_06_fault_case
+          - file: notebooks/sys_kuramoto6_08_bank
+          - file: notebooks/sys_kuramoto6_09_benchmark
   - caption: Reference
     chapters:
       - file: notebooks/90_performance

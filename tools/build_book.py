@@ -22,18 +22,26 @@ BUILD = ROOT / "_build"
 #: Notebooks in dependency order (each loads the artefacts of the ones before it). The fault-case
 #: template is expanded from notebooks/fig2_cases.yml where "06_fault_case" stands.
 PIPELINE = ["01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "06_fault_case",
-            "07_fig2", "90_performance"]
+            "07_fig2", "08_bank", "09_benchmark", "systems", "90_performance"]
+#: Where a pipeline entry is expanded from a list of runs: the benchmark once per noise level, and
+#: "systems" into the whole chain of notebooks once per further system (notebooks/systems.yml).
+RUNS = {"06_fault_case": "fig2_cases.yml", "09_benchmark": "benchmark_runs.yml"}
 
 
 def jobs(names):
-    """(output name, source notebook, parameters) for each notebook to execute, in order."""
+    """(output name, source notebook, parameters, chain) for each notebook to execute, in order;
+    ``chain`` is None for the main system, else the entry of notebooks/systems.yml."""
     out = []
     for name in names:
-        if name == "06_fault_case":
-            for case in yaml.safe_load((ROOT / "notebooks" / "fig2_cases.yml").read_text()):
-                out.append((case["name"], name, case.get("parameters", {})))
+        if name in RUNS:
+            for run in yaml.safe_load((ROOT / "notebooks" / RUNS[name]).read_text()):
+                out.append((run["name"], name, run.get("parameters", {}), None))
+        elif name == "systems":
+            for chain in yaml.safe_load((ROOT / "notebooks" / "systems.yml").read_text()):
+                for src, params in chain["notebooks"].items():
+                    out.append((f"sys_{chain['name']}_{src}", src, dict(params or {}), chain))
         else:
-            out.append((name, name, {}))
+            out.append((name, name, {}, None))
     return out
 MATHJAX = "mathjax@3.2.2"
 
@@ -41,15 +49,22 @@ MATHJAX = "mathjax@3.2.2"
 def execute(names, profile: dict, kernel: str) -> None:
     out = BUILD / "executed" / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
-    for name, src, params in jobs(names):
+    from kkl_fdi.artifacts import artifacts_dir
+    for name, src, params, chain in jobs(names):
         t0 = time.perf_counter()
         print(f"[book] papermill {name} ...", flush=True)
+        if chain is None:
+            parameters = {**profile.get("all", {}), **params, **profile.get(src, {})}
+        else:  # a further system: its own artefact folder; the profile still shrinks the sizes
+            parameters = {**profile.get("all", {}), **params, **profile.get(src, {}),
+                          "artifacts": str(artifacts_dir() / "systems" / chain["name"])}
         pm.execute_notebook(ROOT / "notebooks" / f"{src}.ipynb", out / f"{name}.ipynb",
-                            parameters={**profile.get("all", {}), **profile.get(src, {}), **params},
-                            cwd=str(out), kernel_name=kernel, progress_bar=False,
+                            parameters=parameters, cwd=str(out), kernel_name=kernel, progress_bar=False,
                             request_save_on_cell_execute=False)
-        if src == "06_fault_case":
+        if src == "06_fault_case" and chain is None:
             retitle(out / f"{name}.ipynb", params)
+        if chain is not None:
+            prefix_page(out / f"{name}.ipynb", chain)
         print(f"[book] {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
 
 
@@ -64,6 +79,23 @@ def retitle(path: Path, params: dict) -> None:
     lines = cell.source.splitlines()
     lines[0] = f"# Fig. 2 ({case}): {title}"
     cell.source = "\n".join(lines)
+    nbformat.write(nb, path)
+
+
+def prefix_page(path: Path, chain: dict) -> None:
+    """Mark an executed page of a further system: its title names the system, and its figure labels
+    are prefixed so they do not collide with the main system's pages."""
+    import re
+
+    import nbformat
+    nb = nbformat.read(path, as_version=4)
+    cell = next(c for c in nb.cells if c.cell_type == "markdown")
+    lines = cell.source.splitlines()
+    lines[0] = re.sub(r"^#\s*", f"# {chain['title']}: ", lines[0])
+    cell.source = "\n".join(lines)
+    for c in nb.cells:
+        if c.cell_type == "markdown":
+            c.source = re.sub(r"(:name: )([\w-]+)", rf"\1{chain['name']}-\2", c.source)
     nbformat.write(nb, path)
 
 

@@ -32,3 +32,19 @@
   subsample: [1, 2]
 06_fault_case:
   t_end: 16.0
+08_bank:
+  epochs: 1
+  max_samples: 4000
+  hidden: 32
+  layers: 2
+  pde_batch: 16
+09_benchmark:
+  n_seeds: 1
+  n_fault_free: 4
+  n_calib: 4
+  kinds: [bias, sigmoid]
+  magnitudes: {bias: [1.0], sigmoid: [1.0]}
+  multipliers: [1.0, 2.0]
+  t_end: 8.0
+  onset_range: [2.0, 3.0]
+  window: 5.0
