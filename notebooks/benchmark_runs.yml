@@ -3,4 +3,4 @@
 - name: 09_benchmark_sigma_0.02
   parameters: {label: sigma_0.02, sigma: 0.02}
 - name: 09_benchmark_sigma_0.01
-  parameters: {label: sigma_0.01, sigma: 0.01, n_seeds: 10}
+  parameters: {label: sigma_0.01, sigma: 0.01, n_seeds: 6, n_fault_free: 200}

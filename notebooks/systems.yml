@@ -13,4 +13,4 @@
       case: custom
       faults: [{kind: bias, sensor: 2, onset: 10.0, magnitude: 1.0}]
     08_bank: {epochs: 10}
-    09_benchmark: {label: kuramoto6, n_seeds: 10}
+    09_benchmark: {label: kuramoto6, n_seeds: 6, n_fault_free: 200}

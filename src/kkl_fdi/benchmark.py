@@ -75,7 +75,7 @@ class BenchmarkSpec:
     magnitudes: dict = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_MAGNITUDES.items()})
     sensors: list | None = None         # 1-based; None: every sensor
     n_seeds: int = 20                   # records per (kind, sensor, magnitude)
-    n_fault_free: int = 100             # fault-free evaluation records
+    n_fault_free: int = 300             # fault-free evaluation records
     n_calib: int = 100                  # fault-free calibration records (separate seeds)
     sigma: float = 0.02
     t_end: float = 20.0
@@ -499,9 +499,22 @@ GOALS = {ABRUPT: {"detection": 0.99, "isolation": 0.95, "delay_median": 0.1, "fa
          SMOOTH: {"detection": 0.90, "isolation": 0.80, "delay_median": None, "fa_runs": 0.01}}
 
 
+def wilson(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval (95 % by default) for k successes in n trials."""
+    if n <= 0:
+        return (np.nan, np.nan)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
 def goal_table(dec: pd.DataFrame, monitored_s: float, multiplier: float = 1.0) -> pd.DataFrame:
     """Per method and fault class: the measured detection, isolation, median delay and false-alarm
-    rate, each next to its goal, with the shortfall (measured − goal) where a goal is missed."""
+    rate, the goals missed, and a 95 % (Wilson) interval for the false-alarm rate, which rests on
+    the fault-free runs only."""
+    n_free = dec[(dec["kind"] == "none") & (dec["multiplier"] == multiplier)].groupby("method").size()
     s = summarize(dec, monitored_s, by=("method", "class"), multiplier=multiplier)
     s = s[s["class"].isin(list(GOALS))]
     rows = []
@@ -514,7 +527,10 @@ def goal_table(dec: pd.DataFrame, monitored_s: float, multiplier: float = 1.0) -
         rows.append({"method": r["method"], "class": r["class"], "runs": int(r["runs"]),
                      "detection": r["detection"], "isolation": r["isolation"],
                      "delay_median": r["delay_median"], "delay_p90": r["delay_p90"],
-                     "fa_runs": r["fa_runs"], "fa_per_hour": r["fa_per_hour"],
+                     "fa_runs": r["fa_runs"],
+                     "fa_runs_95ci": "[{:.1f}, {:.1f}] %".format(*(100 * v for v in wilson(
+                         r["fa_runs"] * n_free.get(r["method"], 0), n_free.get(r["method"], 0)))),
+                     "fa_per_hour": r["fa_per_hour"],
                      "goals_met": all(met.values()),
                      "missed": ", ".join(k for k, v in met.items() if not v) or "—"})
     return pd.DataFrame(rows)
@@ -547,3 +563,23 @@ def save_results(res: dict, directory, label: str) -> dict:
             "dt": res["dt"], "t_end": res["t_end"]}
     atomic_write_json(directory / f"{label}.json", meta)
     return meta
+
+
+def drop_smallest(dec: pd.DataFrame) -> pd.DataFrame:
+    """The decisions without the smallest magnitude of each fault kind that has several (failures and
+    fault-free runs are kept): how the classes fare once the faults are not at the noise floor."""
+    mags = dec[dec["kind"] != "none"].groupby("kind")["magnitude"].agg(["min", "nunique"])
+    small = dec["kind"].map(lambda k: mags.loc[k, "min"] if k in mags.index and mags.loc[k, "nunique"] > 1
+                            else -np.inf)
+    return dec[(dec["kind"] == "none") | (dec["magnitude"].abs() > small)]
+
+
+def shortfalls(dec: pd.DataFrame, monitored_s: float, method: str, cls: str) -> pd.DataFrame:
+    """For one method and fault class: the (kind, magnitude) cells below the class's detection or
+    isolation goal, with their rates (the "why" behind a missed goal)."""
+    g = GOALS[cls]
+    by = summarize(dec[dec["class"].eq(cls) | dec["kind"].eq("none")], monitored_s,
+                   by=("method", "kind", "magnitude"))
+    by = by[by["method"] == method]
+    bad = by[(by["detection"] < g["detection"]) | (by["isolation"] < g["isolation"])]
+    return bad[["kind", "magnitude", "runs", "detection", "isolation", "delay_median"]].reset_index(drop=True)

@@ -122,21 +122,20 @@ class OnlineDetector:
         self.isolation_times: dict[int, float] = {}
 
     def step(self, t_k: float, y_k) -> OnlineStep:
-        y_k = np.asarray(y_k, dtype=np.float64)
-        missing = bool(np.any(~np.isfinite(y_k)))
         n_before = self.obs.n_nan
         _, y_hat = self.obs.step(y_k)
         y_used = self.obs.y_prev  # the sample as it entered the filter (held where missing)
-        missing = missing or self.obs.n_nan > n_before
+        missing = self.obs.n_nan > n_before
         r = np.abs(y_used - y_hat)
         dr = np.zeros_like(r) if self.r_prev is None else np.abs(r - self.r_prev) / self.dt
         live = t_k >= self.det.t_start - 1e-12
-        detected = bool(live and np.any(r > self.det.tau))
+        detected = bool(live and (r > self.det.tau).any())
         isolated = (dr > self.det.r_delta) & live & (self.r_prev is not None)
         if detected and self.detection_time is None:
             self.detection_time = float(t_k)
-        for i in np.flatnonzero(isolated):
-            self.isolation_times.setdefault(int(i) + 1, float(t_k))
+        if isolated.any():
+            for i in np.flatnonzero(isolated):
+                self.isolation_times.setdefault(int(i) + 1, float(t_k))
         self.r_prev = r
         self.k += 1
         return OnlineStep(r, dr, detected, isolated, missing)

@@ -232,11 +232,12 @@ def numpy_tstar(Ts: nn.Module):
         z = np.asarray(z, np.float64)
         lev = w @ z.reshape(z.shape[:-1] + (m, n_y))                 # ℓ_i(z), (..., n_y)
         q = (z - lev @ G - qm) / qs
-        dl = lev[..., others] - lev[..., ref:ref + 1]
+        ref_lev = lev[..., ref:ref + 1]
+        dl = (lev[..., 1:] if ref == 0 else lev[..., others]) - ref_lev
         out = net(np.concatenate([q, np.sin(dl), np.cos(dl)], -1).astype(np.float32)).astype(np.float64)
         sc = out[..., n_y:].reshape(out.shape[:-1] + (n_un, 2))
         x = np.empty(z.shape[:-1] + (n_x,))
         x[..., meas] = lev + out[..., :n_y] * ds + dm
-        x[..., unmeas] = lev[..., ref:ref + 1] + np.arctan2(sc[..., 0], sc[..., 1])
+        x[..., unmeas] = ref_lev + np.arctan2(sc[..., 0], sc[..., 1])
         return x
     return f

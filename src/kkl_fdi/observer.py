@@ -148,14 +148,15 @@ class OnlineObserver:
         self.coeffs = obs.design.foh_coefficients(self.dt)
         from .models import numpy_tstar
         self._tstar = numpy_tstar(obs.Tstar)  # one sample at a time: numpy, no torch call overhead
+        self._meas = np.array(obs.system.measured)
         self.z = None
         self.y_prev = None
         self.n_nan = 0
 
     def _clean(self, y):
-        y = np.asarray(y, dtype=np.float64).copy()
-        bad = ~np.isfinite(y)
-        if bad.any():
+        y = np.array(y, dtype=np.float64)
+        if not np.isfinite(y).all():
+            bad = ~np.isfinite(y)
             self.n_nan += 1
             if self.y_prev is None:
                 raise ValueError("y: the first sample must be finite to start the observer")
@@ -171,7 +172,7 @@ class OnlineObserver:
             self.z = d.step(self.z, self.y_prev, y, self.coeffs)
         self.y_prev = y
         x_hat = self._tstar(self.z)
-        return x_hat, self.obs.system.h(x_hat)
+        return x_hat, x_hat[..., self._meas]   # h(x̂): the measured coordinates
 
 
 # ------------------------------------------------------------------------------- metrics
