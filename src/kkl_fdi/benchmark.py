@@ -343,6 +343,18 @@ def _needed(methods) -> set:
     return {s for m in methods for s in METHODS[m][:2]}
 
 
+def _model_of(source: str) -> str | None:
+    """The entry of ``models`` a residual source needs (None: the UKF, which needs only the system)."""
+    if source == "nu_ukf":
+        return None
+    return "bank" if source == "s_bank" else source.split("_", 1)[1]
+
+
+def available_methods(models: dict) -> list:
+    """The methods whose residual sources the given ``models`` can produce."""
+    return [m for m in METHODS if all(_model_of(s) in (None, *models) for s in METHODS[m][:2])]
+
+
 def calibrate(src: dict, methods, t, spec: BenchmarkSpec) -> dict:
     """Per method: CUSUM statistics (μ, s of each source) and per-sensor thresholds (max over the
     calibration runs after t_start) of its detection and isolation statistics."""
@@ -353,12 +365,11 @@ def calibrate(src: dict, methods, t, spec: BenchmarkSpec) -> dict:
         dsrc, isrc, rule = METHODS[m]
         entry = {"rule": rule}
         for role, s in (("D", dsrc), ("I", isrc)):
-            u = src[s]
-            mu = u[:, live].mean(axis=(0, 1)).astype(np.float64)
-            sd = u[:, live].std(axis=(0, 1)).astype(np.float64) + 1e-12
-            stat = cusum(u, mu, sd, spec.cusum_drift, start) if rule == "cusum" else u
-            h = stat[:, live].max(axis=(0, 1)).astype(np.float64)
-            entry[role] = {"source": s, "mu": mu, "sd": sd, "h": np.maximum(h, 1e-12)}
+            u = src[s][:, live]
+            entry[role] = {"source": s, "mu": u.mean(axis=(0, 1)).astype(np.float64),
+                           "sd": u.std(axis=(0, 1)).astype(np.float64) + 1e-12}
+            h = _stat(src, entry, role, spec, start)[:, live].max(axis=(0, 1)).astype(np.float64)
+            entry[role]["h"] = np.maximum(h, 1e-12)
         cal[m] = entry
     return cal
 
@@ -377,7 +388,7 @@ def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
     spec.validate(system.n_y)
     need = _needed(spec.methods)
     for s in need:
-        key = "bank" if s == "s_bank" else (None if s == "nu_ukf" else s.split("_", 1)[1])
+        key = _model_of(s)
         if key is not None and key not in models:
             raise ValueError(f"methods: {sorted(m for m in spec.methods if s in METHODS[m][:2])} need the "
                              f"{key!r} model, which was not given")
@@ -487,10 +498,8 @@ def curve(dec: pd.DataFrame, group: str | None = None) -> pd.DataFrame:
     free = dec[dec["kind"] == "none"].groupby(["method", "multiplier"])["fa"].mean().rename("fa_runs")
     faulty = dec[dec["kind"] != "none"]
     keys = ["method", "multiplier"] + ([group] if group else [])
-    det = faulty.groupby(keys).agg(detection=("detected", "mean"), delay_median=("delay", "median"),
-                                   isolation=("isolated", lambda s: np.nan))
-    iso = faulty.assign(ok=faulty["isolated"] == faulty["sensor"]).groupby(keys)["ok"].mean()
-    det["isolation"] = iso
+    det = (faulty.assign(ok=faulty["isolated"] == faulty["sensor"]).groupby(keys)
+           .agg(detection=("detected", "mean"), delay_median=("delay", "median"), isolation=("ok", "mean")))
     return det.reset_index().merge(free.reset_index(), on=["method", "multiplier"])
 
 
