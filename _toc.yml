@@ -39,6 +39,14 @@ parts:
           - file: notebooks/sys_kuramoto6_06_fault_case
           - file: notebooks/sys_kuramoto6_08_bank
           - file: notebooks/sys_kuramoto6_09_benchmark
+          - file: notebooks/sys_rossler_01_model
+          - file: notebooks/sys_rossler_02_data
+          - file: notebooks/sys_rossler_03_observer
+          - file: notebooks/sys_rossler_04_bounds
+          - file: notebooks/sys_rossler_05_isolation
+          - file: notebooks/sys_rossler_06_fault_case
+          - file: notebooks/sys_rossler_08_bank
+          - file: notebooks/sys_rossler_09_benchmark
   - caption: Reference
     chapters:
       - file: notebooks/90_performance

@@ -14,3 +14,16 @@
       faults: [{kind: bias, sensor: 2, onset: 10.0, magnitude: 1.0}]
     08_bank: {epochs: 10}
     09_benchmark: {label: kuramoto6, n_seeds: 6, n_fault_free: 200}
+- name: rossler
+  title: "Rössler system (x1, x2 measured)"
+  notebooks:
+    01_model: {system_config: {system: rossler, measured: [1, 2]}}
+    02_data: {}
+    03_observer: {}
+    04_bounds: {}
+    05_isolation: {}
+    06_fault_case:
+      case: custom
+      faults: [{kind: bias, sensor: 2, onset: 10.0, magnitude: 0.5}]
+    08_bank: {}
+    09_benchmark: {label: rossler}

@@ -88,3 +88,16 @@ def test_rk4_bad_inputs(system):
         time_grid(1.0, 1)
     with pytest.raises(ValueError, match="x0"):
         rk4(system, np.zeros(9), time_grid(1, 10))
+
+
+def test_variants_for_a_system_and_chain_kind():
+    """The geometry-aware observer applies only to phase networks; the book keeps cells by that kind."""
+    from kkl_fdi.book import chain_kind, system_kind
+    from kkl_fdi.pipeline import variants_for
+    from kkl_fdi.systems import kuramoto, rossler
+    assert variants_for(kuramoto("authors")) == ["paper", "geometry"]
+    assert variants_for(rossler()) == ["paper"]
+    assert system_kind(rossler()) == "general" and system_kind(kuramoto("random", n=4, seed=1)) == "phase"
+    assert chain_kind(None) == "phase"
+    assert chain_kind({"notebooks": {"01_model": {"form": "random", "n_nodes": 6}}}) == "phase"
+    assert chain_kind({"notebooks": {"01_model": {"system_config": {"system": "rossler"}}}}) == "general"

@@ -49,7 +49,10 @@ MATHJAX = "mathjax@3.2.2"
 def execute(names, profile: dict, kernel: str) -> None:
     out = BUILD / "executed" / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
+    src_dir = BUILD / "sources"      # each notebook without the cells meant for another kind of system
+    src_dir.mkdir(parents=True, exist_ok=True)
     from kkl_fdi.artifacts import artifacts_dir
+    from kkl_fdi.book import chain_kind, select_cells
     for name, src, params, chain in jobs(names):
         t0 = time.perf_counter()
         print(f"[book] papermill {name} ...", flush=True)
@@ -58,7 +61,8 @@ def execute(names, profile: dict, kernel: str) -> None:
         else:  # a further system: its own artefact folder; the profile still shrinks the sizes
             parameters = {**profile.get("all", {}), **params, **profile.get(src, {}),
                           "artifacts": str(artifacts_dir() / "systems" / chain["name"])}
-        pm.execute_notebook(ROOT / "notebooks" / f"{src}.ipynb", out / f"{name}.ipynb",
+        source = select_cells(ROOT / "notebooks" / f"{src}.ipynb", src_dir / f"{name}.ipynb", chain_kind(chain))
+        pm.execute_notebook(source, out / f"{name}.ipynb",
                             parameters=parameters, cwd=str(out), kernel_name=kernel, progress_bar=False,
                             request_save_on_cell_execute=False)
         if src == "06_fault_case" and chain is None:

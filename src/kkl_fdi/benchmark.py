@@ -41,6 +41,7 @@ from .utils import default_device
 #: method → (detection source, isolation source, rule)
 METHODS = {
     "paper": ("r_paper", "dr_paper", "threshold"),
+    "paper-cusum-r": ("r_paper", "r_paper", "cusum"),
     "geometry": ("r_geometry", "dr_geometry", "threshold"),
     "geometry-cusum-r": ("r_geometry", "r_geometry", "cusum"),
     "geometry-cusum-dr": ("dr_geometry", "dr_geometry", "cusum"),
@@ -52,6 +53,7 @@ METHODS = {
 #: What each method is, for tables.
 METHOD_LABELS = {
     "paper": "paper observer, paper rule (τ_i, r_Δ)",
+    "paper-cusum-r": "paper observer, CUSUM on r_i",
     "geometry": "geometry observer, paper rule (τ_i, r_Δ)",
     "geometry-cusum-r": "geometry observer, CUSUM on r_i",
     "geometry-cusum-dr": "geometry observer, CUSUM on r̃_i",

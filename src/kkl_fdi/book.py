@@ -11,3 +11,37 @@ def glue(name: str, value, display: bool = False):
     if isinstance(value, np.generic):
         value = value.item()
     return _glue(name, value, display=display)
+
+
+#: Cell tags that make one notebook serve every kind of system: a cell tagged ``phase-network`` is kept
+#: only for phase networks (Kuramoto: wrapped errors, two observer variants), one tagged
+#: ``general-system`` only for other systems. Untagged cells are kept for both.
+KIND_TAGS = {"phase": "phase-network", "general": "general-system"}
+
+
+def system_kind(system) -> str:
+    """``"phase"`` for a phase network (shift-symmetric), else ``"general"``."""
+    return "phase" if system.phase_symmetric else "general"
+
+
+def select_cells(src, dst, kind: str):
+    """Write notebook ``src`` to ``dst`` without the cells meant for the other kind of system
+    (see :data:`KIND_TAGS`). The book build does this before papermill runs a notebook; run a notebook
+    in JupyterLab as it is and the cells of both kinds execute (both run for any system)."""
+    import nbformat
+    if kind not in KIND_TAGS:
+        raise ValueError(f"kind: {kind!r}; choose one of {sorted(KIND_TAGS)}")
+    drop = {t for k, t in KIND_TAGS.items() if k != kind}
+    nb = nbformat.read(str(src), as_version=4)
+    nb.cells = [c for c in nb.cells if not drop & set(c.metadata.get("tags", []))]
+    nbformat.write(nb, str(dst))
+    return dst
+
+
+def chain_kind(chain) -> str:
+    """Which cells a chain of notebooks keeps: a chain of ``notebooks/systems.yml`` whose ``01_model``
+    names a ``system_config`` of a system that is not a phase network is ``"general"``; the main chain
+    (``chain=None``) and Kuramoto networks are ``"phase"``."""
+    from .systems import make_system
+    cfg = ((chain or {}).get("notebooks", {}).get("01_model") or {}).get("system_config")
+    return system_kind(make_system(cfg)) if cfg else "phase"

@@ -61,6 +61,26 @@ def default_variant(root=None) -> str:
     return json.loads(p.read_text())["variant"]
 
 
+def variants_for(system) -> list:
+    """The observer variants that apply to ``system``: both for a phase network, only ``paper``
+    otherwise (the geometry-aware maps need the shift symmetry of a phase network)."""
+    from .models import VARIANTS
+    return [v for v in VARIANTS if v != "geometry" or system.phase_symmetric]
+
+
+def trained_variants(root=None, default_first: bool = True) -> list:
+    """The variants whose observer notebook 03 has saved under ``root``: the default first, or in the
+    order of :data:`kkl_fdi.models.VARIANTS` with ``default_first=False``."""
+    from .models import VARIANTS
+    have = [v for v in VARIANTS if (observer_dir(v, root) / "weights.pt").exists()]
+    if not have:
+        raise FileNotFoundError(f"no trained observer under {artifacts_dir(root) / 'observers'}; run notebook 03")
+    if not default_first:
+        return have
+    default = default_variant(root)
+    return [default] + [v for v in have if v != default]
+
+
 def load_observer(variant: str | None = None, root=None, expect: dict | None = None) -> KKLObserver:
     """The observer of ``variant`` (default: the one notebook 03 chose), checked against ``expect``."""
     variant = variant or default_variant(root)

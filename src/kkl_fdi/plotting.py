@@ -18,19 +18,22 @@ def use_style() -> None:
     plt.rcParams.update(STYLE)
 
 
-def trajectories(ax, t, x, nodes=None, title=None):
-    """sin θ_i(t) for the given 0-based nodes (the convention of Sec. IV-A)."""
+def trajectories(ax, t, x, nodes=None, title=None, angles=True):
+    """sin θ_i(t) for the given 0-based nodes (the convention of Sec. IV-A); with ``angles=False``
+    (a system that is not a phase network) the states x_i(t) themselves."""
     nodes = range(x.shape[-1]) if nodes is None else nodes
     for i in nodes:
-        ax.plot(t, np.sin(x[:, i]), lw=0.9, label=f"θ{i + 1}")
+        ax.plot(t, np.sin(x[:, i]) if angles else x[:, i], lw=0.9, label=f"θ{i + 1}" if angles else f"x{i + 1}")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("sin θ")
+    ax.set_ylabel("sin θ" if angles else "x")
     if title:
         ax.set_title(title)
 
 
-def fig1(t, x_true, estimates: dict, nodes=(6, 7), t_max=20.0):
-    """Fig. 1: estimated and true θ7, θ8 plotted as sin θ; one column per observer variant."""
+def fig1(t, x_true, estimates: dict, nodes=(6, 7), t_max=20.0, angles=True):
+    """Fig. 1: estimated and true θ7, θ8 plotted as sin θ; one column per observer variant. With
+    ``angles=False`` the states are drawn as they are."""
+    g = np.sin if angles else np.asarray
     m = t <= t_max
     n_x = np.asarray(x_true).shape[-1]
     nodes = [j for j in nodes if j < n_x] or [n_x - 2, n_x - 1]  # smaller networks: the last two
@@ -39,9 +42,9 @@ def fig1(t, x_true, estimates: dict, nodes=(6, 7), t_max=20.0):
     for c, (name, xh) in enumerate(estimates.items()):
         for r, j in enumerate(nodes):
             ax = axes[r, c]
-            ax.plot(t[m], np.sin(x_true[m, j]), **TRUE)
-            ax.plot(t[m], np.sin(xh[m, j]), **EST.get(name, dict(ls="--", label=name)))
-            ax.set_ylabel(f"sin θ{j + 1}")
+            ax.plot(t[m], g(x_true[m, j]), **TRUE)
+            ax.plot(t[m], g(xh[m, j]), **EST.get(name, dict(ls="--", label=name)))
+            ax.set_ylabel(f"sin θ{j + 1}" if angles else f"x{j + 1}")
             if r == 0:
                 ax.set_title(EST.get(name, {}).get("label", name))
             if r == len(nodes) - 1:
@@ -84,7 +87,7 @@ def fig2_column(axes, t, y, y_hat, phi, zeta, r, dr, tau, r_delta, faulty=(), ti
         axes[2].axhline(np.asarray(tau)[i], color=colors[i], ls="--", lw=0.6)
         axes[3].semilogy(t[1:], np.maximum(dr[1:, i], 1e-6), color=colors[i], lw=0.6)
     axes[3].axhline(r_delta, color="black", ls="--", lw=1.0, label="r_Δ")
-    axes[0].set_ylabel("y, ŷ [rad]")
+    axes[0].set_ylabel("y, ŷ")
     axes[1].set_ylabel("fault ζ, 1−φ")
     axes[2].set_ylabel("r_i (τ_i dashed)")
     axes[3].set_ylabel("r̃_i")
