@@ -65,24 +65,47 @@ def execute(names, profile: dict, kernel: str) -> None:
         pm.execute_notebook(source, out / f"{name}.ipynb",
                             parameters=parameters, cwd=str(out), kernel_name=kernel, progress_bar=False,
                             request_save_on_cell_execute=False)
-        if src == "06_fault_case" and chain is None:
+        if src == "06_fault_case":
             retitle(out / f"{name}.ipynb", params)
+        if src == "09_benchmark" and chain is None:
+            title_benchmark(out / f"{name}.ipynb", params)
         if chain is not None:
             prefix_page(out / f"{name}.ipynb", chain)
         print(f"[book] {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
 
 
 def retitle(path: Path, params: dict) -> None:
-    """Give an executed fault-case page the title of its case instead of the template's."""
+    """Give an executed fault-case page the title of its case instead of the template's: the Fig. 2
+    case's title, or for a custom list of faults a description of them."""
     import nbformat
     from kkl_fdi.faults import FIG2_CASES
     nb = nbformat.read(path, as_version=4)
     case = params.get("case", "a")
-    title = params.get("title") or FIG2_CASES.get(case, {}).get("title", "custom faults")
+    if params.get("title"):
+        title = f"# {params['title']}"
+    elif params.get("faults") is None and case in FIG2_CASES:
+        title = f"# Fig. 2 ({case}): {FIG2_CASES[case]['title']}"
+    else:
+        title = "# Fault case: " + "; ".join(
+            f"{f['kind']} on sensor {f['sensor']}" + (f" of {f['magnitude']:g}" if "magnitude" in f else "")
+            + f" at {f.get('onset', 5.0):g} s" for f in params.get("faults") or [])
+    set_title(nb, title)
+    nbformat.write(nb, path)
+
+
+def set_title(nb, title: str) -> None:
+    """Replace the first line (the page title) of a notebook's first markdown cell."""
     cell = next(c for c in nb.cells if c.cell_type == "markdown")
     lines = cell.source.splitlines()
-    lines[0] = f"# Fig. 2 ({case}): {title}"
+    lines[0] = title
     cell.source = "\n".join(lines)
+
+
+def title_benchmark(path: Path, params: dict) -> None:
+    """Name the noise level in the title of a benchmark page of the main system (one page per level)."""
+    import nbformat
+    nb = nbformat.read(path, as_version=4)
+    set_title(nb, f"# FDI benchmark, σ = {params['sigma']:g}" if "sigma" in params else "# FDI benchmark")
     nbformat.write(nb, path)
 
 
