@@ -116,10 +116,8 @@ def prefix_page(path: Path, chain: dict) -> None:
 
     import nbformat
     nb = nbformat.read(path, as_version=4)
-    cell = next(c for c in nb.cells if c.cell_type == "markdown")
-    lines = cell.source.splitlines()
-    lines[0] = re.sub(r"^#\s*", f"# {chain['title']}: ", lines[0])
-    cell.source = "\n".join(lines)
+    first = next(c for c in nb.cells if c.cell_type == "markdown").source.splitlines()[0]
+    set_title(nb, re.sub(r"^#\s*", f"# {chain['title']}: ", first))
     for c in nb.cells:
         if c.cell_type == "markdown":
             c.source = re.sub(r"(:name: )([\w-]+)", rf"\1{chain['name']}-\2", c.source)
