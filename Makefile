@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: book test env clean site-check
+.PHONY: book book-dry test env clean site-check
 
 env: $(STAMP)
 
@@ -16,8 +16,14 @@ $(STAMP): environment-requirements.txt pyproject.toml
 	$(PY) -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (kkl-fdi)"
 	touch $(STAMP)
 
+# The whole book, through the Snakemake workflow (workflow/Snakefile): only what changed is rerun,
+# independent jobs run side by side on every core. `make book PROFILE=src/kkl_fdi/profiles/tiny.yaml`
+# builds the tiny profile; `make book-dry` lists what would run and why.
 book: $(STAMP)
-	$(PY) tools/build_book.py
+	$(PY) tools/build_book.py $(if $(PROFILE),--profile $(PROFILE))
+
+book-dry: $(STAMP)
+	$(PY) tools/build_book.py --dry-run $(if $(PROFILE),--profile $(PROFILE))
 
 test: $(STAMP)
 	$(PY) -m pytest
@@ -28,4 +34,4 @@ site-check: $(STAMP)
 	$(PY) tools/check_site.py _build/html
 
 clean:
-	rm -rf _build
+	rm -rf _build .snakemake

@@ -170,5 +170,53 @@ def test_rossler_runs_through_training_and_the_benchmark():
     dec = res["decisions"]
     ukf = dec[(dec["method"] == "ukf") & (dec["kind"] == "bias")]
     assert len(ukf) == 4 and ukf["detected"].all() and (ukf["isolated"] == ukf["sensor"]).all()
+    # the workflow's split (calibration, chunks of seeds, gathered) gives the same decisions
+    split = bm.run_benchmark(s, {"paper": obs}, spec, ds.dt, progress=False, n_jobs=2)
+    pd.testing.assert_frame_equal(split["decisions"], dec)
+    # saved and loaded for the same specification; refused for another one, loudly inside the build
+    import os
+    from pathlib import Path
+    d = Path(os.environ["KKL_FDI_ARTIFACTS"])
+    bm.save_results(res, d, "x")
+    back = bm.load_results(d, "x", spec)
+    pd.testing.assert_frame_equal(back["decisions"], dec, check_dtype=False)
+    other = bm.BenchmarkSpec(**{**spec.to_dict(), "n_seeds": 3})
+    with pytest.raises(ValueError, match="n_seeds"):
+        bm.load_results(d, "x", other)
+    os.environ["KKL_FDI_BUILD"] = "1"
+    try:
+        with pytest.raises(RuntimeError, match="benchmark jobs make it"):
+            bm.obtain_results(s, {"paper": obs}, other, ds.dt, d, "x")
+    finally:
+        del os.environ["KKL_FDI_BUILD"]
+    assert bm.obtain_results(s, {"paper": obs}, spec, ds.dt, d, "x")[1] == "loaded"
     with pytest.raises(ValueError, match="methods"):
         bm.run_benchmark(s, {"paper": obs}, bm.BenchmarkSpec(methods=["geometry"]), ds.dt)
+
+
+# ------------------------------------------------------------------------------ records and jobs
+def test_a_record_is_the_same_whichever_batch_simulates_it():
+    """Each record's noise comes from its own seeds, so the workflow may split records into any jobs."""
+    s = kuramoto()
+    spec = bm.BenchmarkSpec(kinds=["noise", "bias"], magnitudes={"noise": [0.5], "bias": [1.0]}, n_seeds=2,
+                            n_fault_free=2, t_end=6.0, onset_range=(2.0, 3.0), window=3.0)
+    rows = bm.scenarios(spec, s.n_y)
+    dt = 30 / 3999
+    _, y_all, x_all = bm.simulate_records(s, spec, rows, dt, stream=2, n_total=len(rows))
+    part = bm.chunk_rows(rows, 1, 2)
+    assert 0 < len(part) < len(rows) and (part["rep"] % 2 == 1).all()
+    _, y_part, x_part = bm.simulate_records(s, spec, part, dt, stream=2, n_total=len(rows))
+    idx = part.index.to_numpy()
+    assert np.array_equal(y_part, y_all[idx]) and np.array_equal(x_part, x_all[idx])
+    with pytest.raises(ValueError, match="^job:"):
+        bm.chunk_rows(rows, 2, 2)
+
+
+def test_spec_from_notebook_parameters():
+    p = {"sigma": 0.01, "n_seeds": 3, "n_fault_free": 7, "n_calib": 5, "methods": None, "kinds": None,
+         "magnitudes": None, "sensors": None, "t_end": 20.0, "onset_range": [5.0, 10.0], "window": 10.0,
+         "t_start": 1.0, "cusum_drift": 1.0, "multipliers": None, "seed": 0, "chunk": 200, "label": "x"}
+    spec = bm.BenchmarkSpec.from_parameters(p, {"paper": None})
+    assert spec.sigma == 0.01 and spec.onset_range == (5.0, 10.0) and spec.kinds == list(bm.KINDS)
+    assert spec.methods == ["paper", "paper-cusum-r", "ukf", "ukf-cusum"]
+    assert spec.n_records(5) == 5 * 3 * sum(len(v) for v in bm.DEFAULT_MAGNITUDES.values()) + 7

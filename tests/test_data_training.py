@@ -98,6 +98,17 @@ def test_jvp_pde_residual_equals_jacobian(system, design, variant):
     r1 = pde_residual(T, system.f_torch, A, Bh)(X)
     r2 = pde_residual_jacobian(T, system.f_torch, A, Bh, X)
     torch.testing.assert_close(r1, r2, rtol=1e-10, atol=1e-10)
+    # the map's own tangent pass is torch.func.jvp, value and tangent, and so are their gradients
+    from torch.func import jvp
+    V = system.f_torch(X)
+    a, da = T.value_and_tangent(X, V)
+    b, db = jvp(T, (X,), (V,))
+    torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(da, db, rtol=1e-12, atol=1e-12)
+    g1 = torch.autograd.grad((da ** 2).sum(), list(T.net.parameters()))
+    g2 = torch.autograd.grad((jvp(T, (X,), (V,))[1] ** 2).sum(), list(T.net.parameters()))
+    for u, w in zip(g1, g2):
+        torch.testing.assert_close(u, w, rtol=1e-10, atol=1e-12)
     # and the gradient flows through the JVP into the parameters
     r1.pow(2).mean().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in T.net.parameters())
@@ -169,3 +180,44 @@ def test_observer_rejects_bad_records(system, design):
         obs.estimate(ds.t, ds.y[0, :, :4])
     with pytest.raises(ValueError, match="variant"):
         KKLObserver(system, design, "lstm", T, Ts)
+
+
+def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(system, design, tmp_path,
+                                                                              monkeypatch):
+    from kkl_fdi import bounds
+    root = tmp_path / "art"
+    pipeline.save_setup(system, design, root)
+    for name, seed in (("train", 1), ("val", 3)):
+        small(system, design, seed=seed).save(pipeline.dataset_path(name, root))
+    kw = dict(epochs=1, batch_size=256, lr=1e-3, lambda_pde=0.1, pde_batch=16, noise_v=0.0, hidden=8, layers=1,
+              seed=0, precision="fp32")
+    obs, how = pipeline.obtain_observer("paper", root, **kw)
+    assert how == "trained" and obs.meta["training"]["epochs"] == 1
+    assert pipeline.obtain_observer("paper", root, **kw)[1] == "loaded"
+    monkeypatch.setenv("KKL_FDI_BUILD", "1")
+    with pytest.raises(RuntimeError, match="training job makes it"):
+        pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})
+    monkeypatch.delenv("KKL_FDI_BUILD")
+    assert pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})[1] == "trained"
+    # thresholds name the weights they were computed for; new weights make them stale
+    d = pipeline.observer_dir("paper", root)
+    bounds.save_thresholds(d, "detection", {"tau": [1.0]}, {"observer": KKLObserver.load(d).config()})
+    assert bounds.load_thresholds(d, "detection") == {"tau": [1.0]}
+    pipeline.obtain_observer("paper", root, **{**kw, "epochs": 3})
+    with pytest.raises(ValueError, match="other weights"):
+        bounds.load_thresholds(d, "detection")
+    # weights replaced behind the configuration's back are refused
+    (d / "weights.pt").write_bytes((d / "weights.pt").read_bytes() + b"\0")
+    with pytest.raises(ValueError, match="weights.pt is not the file"):
+        KKLObserver.load(d)
+    with pytest.raises(ValueError, match="^settings:"):
+        pipeline.obtain_observer("paper", root, epochs=1)
+
+
+def test_saved_files_get_the_usual_permissions(tmp_path):
+    import os
+    from kkl_fdi.artifacts import atomic_write_json
+    atomic_write_json(tmp_path / "x.json", {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o666 & ~umask

@@ -83,11 +83,33 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())   # mkstemp makes 0600; a saved file gets the usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def sha256_file(path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def build_mode() -> bool:
+    """True inside a job of the book's workflow (workflow/scripts/run_job.py sets KKL_FDI_BUILD=1):
+    notebooks then only read what the workflow's jobs made, and never compute it themselves."""
+    return os.environ.get("KKL_FDI_BUILD") == "1"
 
 
 def atomic_write_json(path: Path, obj) -> None:

@@ -142,6 +142,28 @@ class BenchmarkSpec:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_parameters(cls, params: dict, models: dict | None = None) -> "BenchmarkSpec":
+        """The spec of notebook 9's parameters (``None`` keeps a field's default; ``methods=None``
+        takes every method that ``models`` can run, see :func:`available_methods`)."""
+        kw = {k: params[k] for k in ("sigma", "n_seeds", "n_fault_free", "n_calib", "t_end", "window",
+                                      "t_start", "cusum_drift", "seed", "chunk", "sensors") if k in params}
+        if params.get("onset_range") is not None:
+            kw["onset_range"] = tuple(float(v) for v in params["onset_range"])
+        for k in ("kinds", "magnitudes", "multipliers"):
+            if params.get(k) is not None:
+                kw[k] = params[k]
+        if params.get("methods"):
+            kw["methods"] = list(params["methods"])
+        elif models is not None:
+            kw["methods"] = available_methods(models)
+        return cls(**kw)
+
+    def n_records(self, n_y: int) -> int:
+        """Evaluation records of the grid (faulty and fault-free), calibration records excluded."""
+        n_s = len(self.sensors) if self.sensors else n_y
+        return n_s * self.n_seeds * sum(len(self.magnitudes[k]) for k in self.kinds) + self.n_fault_free
+
 
 # ------------------------------------------------------------------------------------- scenarios
 def scenarios(spec: BenchmarkSpec, n_y: int) -> pd.DataFrame:
@@ -183,7 +205,8 @@ def simulate_records(system, spec: BenchmarkSpec, rows: pd.DataFrame, dt: float,
 
     ``stream`` separates the calibration (1) and evaluation (2) sets. Record ``run`` starts from point
     ``run`` of one Latin hypercube of ``n_total`` points over the system's box (seeded by spec.seed and
-    the stream); the process and measurement noise of a batch is seeded by its first run.
+    the stream), and its process noise, measurement noise and fault noise come from seeds of its own
+    (spec.seed, stream, run): a record is the same whichever batch or job simulates it.
     """
     n = int(round(spec.t_end / dt)) + 1
     t = dt * np.arange(n)
@@ -193,10 +216,13 @@ def simulate_records(system, spec: BenchmarkSpec, rows: pd.DataFrame, dt: float,
         raise ValueError(f"n_total: run {runs.max()} is beyond the {n_total} records of the set")
     x0_all = lhs(int(n_total), system.box, system.n_x, base)
     x0 = x0_all[runs]
-    x = rk4(system, x0, t, sigma_w=spec.sigma, seed=base + 1 + int(runs[0]), device=device)
+    w = np.stack([spec.sigma * np.random.default_rng([base, int(r), 1]).standard_normal((n - 1, system.n_x))
+                  for r in runs])
+    x = rk4(system, x0, t, sigma_w=spec.sigma, noise=w, device=device)
+    del w
     yc = system.h(x)
-    rng = np.random.default_rng(base + 2 + int(runs[0]))
-    y = yc + spec.sigma * rng.standard_normal(yc.shape)
+    v = np.stack([np.random.default_rng([base, int(r), 2]).standard_normal((n, system.n_y)) for r in runs])
+    y = yc + spec.sigma * v
     for b, (_, row) in enumerate(rows.iterrows()):
         fl = fault_of(row, spec, seed=base + 3 + int(row["run"]))
         if fl:
@@ -382,11 +408,7 @@ def _stat(src, entry, role, spec, start):
     return cusum(u, e["mu"], e["sd"], spec.cusum_drift, start) if entry["rule"] == "cusum" else u
 
 
-def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=None,
-                  progress: bool = True) -> dict:
-    """Calibrate every method on ``spec.n_calib`` fault-free records, then evaluate them on the
-    scenario grid. ``models``: {'paper': KKLObserver, 'geometry': KKLObserver, 'bank': {i: KKLObserver}}
-    as needed by ``spec.methods``. Returns {'scenarios', 'decisions', 'calibration', 'timing'}."""
+def _check_models(system, models: dict, spec: BenchmarkSpec) -> set:
     spec.validate(system.n_y)
     need = _needed(spec.methods)
     for s in need:
@@ -394,47 +416,110 @@ def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
         if key is not None and key not in models:
             raise ValueError(f"methods: {sorted(m for m in spec.methods if s in METHODS[m][:2])} need the "
                              f"{key!r} model, which was not given")
+    return need
+
+
+def calibration_rows(spec: BenchmarkSpec) -> pd.DataFrame:
+    return pd.DataFrame({"kind": "none", "sensor": 0, "magnitude": 0.0, "rep": range(spec.n_calib),
+                         "onset": np.nan, "run": range(spec.n_calib)})
+
+
+def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=None) -> dict:
+    """Simulate the ``spec.n_calib`` fault-free calibration records and calibrate every method on them
+    (:func:`calibrate`). Returns {'calibration', 'timing'}."""
+    need = _check_models(system, models, spec)
     dev = default_device(device)
-    timing = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0}
-    timing_src: dict = {}
-    # calibration set
-    cal_rows = pd.DataFrame({"kind": "none", "sensor": 0, "magnitude": 0.0, "rep": range(spec.n_calib),
-                             "onset": np.nan, "run": range(spec.n_calib)})
+    timing, timing_src = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0}, {}
     t0 = time.perf_counter()
-    t, y, _ = simulate_records(system, spec, cal_rows, dt, stream=1, n_total=spec.n_calib, device=dev)
+    rows = calibration_rows(spec)
+    t, y, _ = simulate_records(system, spec, rows, dt, stream=1, n_total=spec.n_calib, device=dev)
     timing["simulate"] += time.perf_counter() - t0
-    cal_src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
-    cal = calibrate(cal_src, spec.methods, t, spec)
-    start = int(np.argmax(t >= spec.t_start - 1e-12))
-    del cal_src
-    # evaluation set, in chunks
-    rows_all = scenarios(spec, system.n_y)
+    src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
+    timing["residuals"] = sum(timing_src.values())
+    timing["sources"] = timing_src
+    timing["n_records"] = int(spec.n_calib)
+    return {"calibration": calibrate(src, spec.methods, t, spec), "timing": timing, "dt": float(dt)}
+
+
+def chunk_rows(rows: pd.DataFrame, job: int, n_jobs: int) -> pd.DataFrame:
+    """The records of chunk ``job`` of ``n_jobs``: those whose seed index (``rep``) is ``job`` modulo
+    ``n_jobs``, so every chunk holds a share of every cell of the grid and of the fault-free runs."""
+    if not (int(n_jobs) >= 1 and 0 <= int(job) < int(n_jobs)):
+        raise ValueError(f"job: need 0 ≤ job < n_jobs, got job={job}, n_jobs={n_jobs}")
+    return rows[rows["rep"] % int(n_jobs) == int(job)]
+
+
+def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dict, rows: pd.DataFrame,
+                  n_total: int, device=None, progress: bool = False) -> dict:
+    """Decisions of every method on the evaluation records ``rows`` (a subset of :func:`scenarios`,
+    of ``n_total`` records in all), in batches of ``spec.chunk``. Returns {'decisions', 'timing'}."""
+    need = _check_models(system, models, spec)
+    dev = default_device(device)
+    timing, timing_src = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0}, {}
     decisions = []
-    chunks = [rows_all.iloc[i:i + spec.chunk] for i in range(0, len(rows_all), spec.chunk)]
-    it = chunks
+    batches = [rows.iloc[i:i + spec.chunk] for i in range(0, len(rows), spec.chunk)]
     if progress:
         from tqdm.auto import tqdm
-        it = tqdm(chunks, desc="benchmark")
-    for rows in it:
+        batches = tqdm(batches, desc="benchmark")
+    n_t = 0
+    for part in batches:
         t0 = time.perf_counter()
-        t, y, _ = simulate_records(system, spec, rows, dt, stream=2, n_total=len(rows_all), device=dev)
+        t, y, _ = simulate_records(system, spec, part, dt, stream=2, n_total=n_total, device=dev)
         timing["simulate"] += time.perf_counter() - t0
         src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
+        start = int(np.argmax(t >= spec.t_start - 1e-12))
+        n_t = len(t)
         t0 = time.perf_counter()
         for m in spec.methods:
             D = _stat(src, cal[m], "D", spec, start)
             I = D if cal[m]["I"]["source"] == cal[m]["D"]["source"] else _stat(src, cal[m], "I", spec, start)
-            dec = evaluate_method(D, I, cal[m]["D"]["h"], cal[m]["I"]["h"], t, rows, spec)
+            dec = evaluate_method(D, I, cal[m]["D"]["h"], cal[m]["I"]["h"], t, part, spec)
             dec.insert(0, "method", m)
             decisions.append(dec)
         timing["decide"] += time.perf_counter() - t0
     timing["residuals"] = sum(timing_src.values())
     timing["sources"] = timing_src
+    timing["n_records"] = int(len(rows))
+    timing["samples_per_record"] = int(n_t)
+    return {"decisions": pd.concat(decisions, ignore_index=True), "timing": timing}
+
+
+def gather(spec: BenchmarkSpec, n_y: int, cal_part: dict, parts: list, dt: float) -> dict:
+    """One benchmark result from its calibration and its chunks (in any order): the decisions of all
+    records, sorted by method, multiplier and run, and the timings summed."""
+    rows_all = scenarios(spec, n_y)
+    dec = pd.concat([p["decisions"] for p in parts], ignore_index=True)
+    order = {m: k for k, m in enumerate(spec.methods)}
+    dec = (dec.assign(_m=dec["method"].map(order)).sort_values(["_m", "multiplier", "run"], kind="stable")
+           .drop(columns="_m").reset_index(drop=True))
+    if sorted(dec["run"].unique()) != sorted(rows_all["run"]):
+        raise ValueError("parts: the chunks do not cover the scenario grid exactly once")
+    timing = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0, "sources": {}}
+    for p in [cal_part] + list(parts):
+        for k in ("simulate", "residuals", "decide"):
+            timing[k] += p["timing"][k]
+        for k, v in p["timing"]["sources"].items():
+            timing["sources"][k] = timing["sources"].get(k, 0.0) + v
     timing["n_records"] = int(len(rows_all) + spec.n_calib)
-    timing["samples_per_record"] = int(len(t))
-    dec = pd.concat(decisions, ignore_index=True).merge(rows_all, on="run")
-    return {"scenarios": rows_all, "decisions": dec, "calibration": cal, "timing": timing,
-            "monitored_s": spec.t_end - spec.t_start, "t_end": spec.t_end, "dt": dt}
+    timing["samples_per_record"] = max(p["timing"].get("samples_per_record", 0) for p in parts)
+    timing["jobs"] = len(parts)
+    return {"scenarios": rows_all, "decisions": dec.merge(rows_all, on="run"),
+            "calibration": cal_part["calibration"], "timing": timing,
+            "monitored_s": spec.t_end - spec.t_start, "t_end": spec.t_end, "dt": dt, "spec": spec.to_dict()}
+
+
+def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=None,
+                  progress: bool = True, n_jobs: int = 1) -> dict:
+    """Calibrate every method on ``spec.n_calib`` fault-free records, then evaluate them on the
+    scenario grid, in one process: the same records and decisions as the book's workflow, which runs
+    the calibration and each of the ``n_jobs`` chunks (:func:`chunk_rows`) as jobs of their own.
+    ``models``: {'paper': KKLObserver, 'geometry': KKLObserver, 'bank': {i: KKLObserver}} as needed by
+    ``spec.methods``. Returns {'scenarios', 'decisions', 'calibration', 'timing', ...}."""
+    cal = calibrate_run(system, models, spec, dt, device)
+    rows_all = scenarios(spec, system.n_y)
+    parts = [evaluate_rows(system, models, spec, dt, cal["calibration"], chunk_rows(rows_all, k, n_jobs),
+                           len(rows_all), device, progress) for k in range(n_jobs)]
+    return gather(spec, system.n_y, cal, parts, dt)
 
 
 def _timed_sources(models, system, t, y, spec, need, dev, timing_src):
@@ -556,24 +641,119 @@ def best_method(goals: pd.DataFrame, cls: str) -> str:
     return str(pool.sort_values(["isolation", "detection"], ascending=False).iloc[0]["method"])
 
 
-def save_results(res: dict, directory, label: str) -> dict:
-    """Write the decisions (CSV, gzip) and a JSON summary atomically under ``directory``."""
+def _cal_to_json(cal: dict) -> dict:
+    return {m: {"rule": c["rule"], **{role: {k: np.asarray(v).tolist() if k != "source" else v
+                                             for k, v in c[role].items()} for role in ("D", "I")}}
+            for m, c in cal.items()}
+
+
+def _cal_from_json(cal: dict) -> dict:
+    return {m: {"rule": c["rule"], **{role: {k: (np.asarray(v, dtype=np.float64) if k != "source" else v)
+                                             for k, v in c[role].items()} for role in ("D", "I")}}
+            for m, c in cal.items()}
+
+
+def save_calibration(part: dict, path, spec: BenchmarkSpec) -> None:
+    from .artifacts import atomic_write_json
+    atomic_write_json(path, {"spec": spec.to_dict(), "calibration": _cal_to_json(part["calibration"]),
+                             "timing": part["timing"], "dt": part["dt"]})
+
+
+def spec_from_dict(d: dict) -> BenchmarkSpec:
+    """A :class:`BenchmarkSpec` from its saved dictionary (``to_dict``)."""
+    return BenchmarkSpec(**{k: (tuple(v) if k == "onset_range" else v) for k, v in d.items()})
+
+
+def load_calibration(path, spec: BenchmarkSpec | None = None) -> dict:
+    """The saved calibration; refused when ``spec`` differs from the one it was made for."""
+    import json
+    from pathlib import Path
+    from .artifacts import require
+    d = json.loads(require(Path(path), "benchmark calibration").read_text())
+    _check_spec(d["spec"], spec, path)
+    return {"calibration": _cal_from_json(d["calibration"]), "timing": d["timing"], "dt": d["dt"],
+            "spec": spec_from_dict(d["spec"])}
+
+
+def _check_spec(saved: dict, spec, path) -> None:
+    if spec is None:
+        return
+    from .artifacts import diff_keys
+    bad = diff_keys(spec.to_dict(), saved)
+    if bad:
+        raise ValueError(f"{path}: made for another benchmark specification: " + "; ".join(bad))
+
+
+def save_part(part: dict, stem, spec: BenchmarkSpec) -> None:
+    """One chunk's decisions (``<stem>.csv.gz``) and timing (``<stem>.json``), each written atomically."""
     from pathlib import Path
 
-    from .artifacts import atomic_write_json
+    from .artifacts import atomic_write_bytes, atomic_write_json
+    stem = Path(stem)
+    import io
+    buf = io.BytesIO()
+    part["decisions"].to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
+    atomic_write_bytes(stem.with_name(stem.name + ".csv.gz"), buf.getvalue())
+    atomic_write_json(stem.with_name(stem.name + ".json"), {"spec": spec.to_dict(), "timing": part["timing"]})
+
+
+def load_part(stem, spec: BenchmarkSpec | None = None) -> dict:
+    import json
+    from pathlib import Path
+    stem = Path(stem)
+    meta = json.loads(stem.with_name(stem.name + ".json").read_text())
+    _check_spec(meta["spec"], spec, stem)
+    return {"decisions": pd.read_csv(stem.with_name(stem.name + ".csv.gz")), "timing": meta["timing"]}
+
+
+def save_results(res: dict, directory, label: str) -> dict:
+    """Write the decisions (CSV, gzip) and a JSON summary atomically under ``directory``."""
+    import io
+    from pathlib import Path
+
+    from .artifacts import atomic_write_bytes, atomic_write_json
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    p = directory / f"{label}_decisions.csv.gz"
-    tmp = p.with_name(p.name + ".tmp")
-    res["decisions"].to_csv(tmp, index=False, compression="gzip")
-    tmp.replace(p)
-    cal = {m: {"rule": c["rule"], **{role: {k: np.asarray(v).tolist() if k != "source" else v
-                                             for k, v in c[role].items()} for role in ("D", "I")}}
-           for m, c in res["calibration"].items()}
-    meta = {"label": label, "timing": res["timing"], "calibration": cal, "monitored_s": res["monitored_s"],
-            "dt": res["dt"], "t_end": res["t_end"]}
+    buf = io.BytesIO()
+    res["decisions"].to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
+    atomic_write_bytes(directory / f"{label}_decisions.csv.gz", buf.getvalue())
+    meta = {"label": label, "timing": res["timing"], "calibration": _cal_to_json(res["calibration"]),
+            "monitored_s": res["monitored_s"], "dt": res["dt"], "t_end": res["t_end"], "spec": res.get("spec")}
     atomic_write_json(directory / f"{label}.json", meta)
     return meta
+
+
+def load_results(directory, label: str, spec: BenchmarkSpec | None = None) -> dict:
+    """The saved result of :func:`save_results` (refused when ``spec`` differs from the saved one)."""
+    import json
+    from pathlib import Path
+    from .artifacts import require
+    directory = Path(directory)
+    meta = json.loads(require(directory / f"{label}.json", "benchmark").read_text())
+    _check_spec(meta.get("spec") or {}, spec, directory / f"{label}.json")
+    dec = pd.read_csv(require(directory / f"{label}_decisions.csv.gz", "benchmark"))
+    sp = spec_from_dict(meta["spec"])
+    return {"decisions": dec, "calibration": _cal_from_json(meta["calibration"]), "timing": meta["timing"],
+            "monitored_s": meta["monitored_s"], "dt": meta["dt"], "t_end": meta["t_end"], "spec": meta["spec"],
+            "scenarios": dec[dec["multiplier"] == dec["multiplier"].iloc[0]].drop_duplicates("run")[
+                ["kind", "sensor", "magnitude", "rep", "onset", "run"]].reset_index(drop=True),
+            "spec_obj": sp}
+
+
+def obtain_results(system, models: dict, spec: BenchmarkSpec, dt: float, directory, label: str,
+                   progress: bool = False):
+    """(result, how): the saved result of ``label`` under ``directory`` when it was made for exactly
+    ``spec`` (``how = "loaded"``), else the benchmark run now and saved (``"ran"``). Inside the book's
+    workflow the benchmark's own jobs make it, and a missing or mismatched result raises instead."""
+    from .artifacts import build_mode
+    try:
+        return load_results(directory, label, spec), "loaded"
+    except (FileNotFoundError, ValueError) as e:
+        if build_mode():
+            raise RuntimeError(f"benchmark {label!r}: {e}; in the book's workflow the benchmark jobs make it "
+                               "(a notebook never runs the benchmark there)") from None
+    res = run_benchmark(system, models, spec, dt, progress=progress)
+    save_results(res, directory, label)
+    return res, "ran"
 
 
 def drop_smallest(dec: pd.DataFrame) -> pd.DataFrame:

@@ -45,3 +45,30 @@ def chain_kind(chain) -> str:
     from .systems import make_system
     cfg = ((chain or {}).get("notebooks", {}).get("01_model") or {}).get("system_config")
     return system_kind(make_system(cfg)) if cfg else "phase"
+
+
+def build_records(directory):
+    """The build's job records (one JSON per job, written by workflow/scripts/run_job.py when the job
+    last ran) as a DataFrame sorted by start time: job, kind, chain, wall_s, cpu_s, threads,
+    max_rss_mb, start, end. Empty when there are none (a notebook run outside the build)."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+    recs = [json.loads(p.read_text()) for p in sorted(Path(directory).glob("*.json"))]
+    cols = ["job", "kind", "chain", "wall_s", "cpu_s", "threads", "max_rss_mb", "start", "end"]
+    if not recs:
+        return pd.DataFrame(columns=cols)
+    return pd.DataFrame(recs)[cols].sort_values("start").reset_index(drop=True)
+
+
+def build_summary(records) -> dict:
+    """Totals of :func:`build_records`: jobs, the span from the first start to the last end, the sum
+    of wall and of CPU seconds, and the mean number of busy cores (CPU seconds over the span)."""
+    if len(records) == 0:
+        return {"jobs": 0, "span_s": float("nan"), "wall_sum_s": float("nan"), "cpu_sum_s": float("nan"),
+                "busy_cores": float("nan")}
+    span = float(records["end"].max() - records["start"].min())
+    cpu = float(records["cpu_s"].sum())
+    return {"jobs": int(len(records)), "span_s": span, "wall_sum_s": float(records["wall_s"].sum()),
+            "cpu_sum_s": cpu, "busy_cores": cpu / span if span > 0 else float("nan")}

@@ -112,9 +112,11 @@ def cmd_detect(a) -> int:
     from .fdi import Detector
     model = _model_dir(a.model)
     obs = _load(model)
-    if not (model / "thresholds.json").exists():
-        raise CLIError(f"--model: {model} has no thresholds.json; run notebooks/04_bounds.ipynb and "
-                       "notebooks/05_isolation.ipynb for it")
+    from .bounds import thresholds_path
+    for section, nb in (("detection", "04_bounds"), ("isolation", "05_isolation")):
+        if not thresholds_path(model, section).exists():
+            raise CLIError(f"--model: {model} has no {thresholds_path(model, section).name}; run "
+                           f"notebooks/{nb}.ipynb for it")
     try:
         det = Detector.from_thresholds(obs, model, a.detection, a.isolation)
     except (ValueError, FileNotFoundError) as e:
@@ -205,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("input", type=Path)
     d.add_argument("-o", "--output", type=Path, required=True)
     d.add_argument("--model", help="observer folder (default: the observer the book build trained)")
-    d.add_argument("--detection", default="tau_empirical", help="τ key in thresholds.json (tau_empirical, "
+    d.add_argument("--detection", default="tau_empirical", help="τ key in thresholds_detection.json (tau_empirical, "
                    "tau_printed, tau)")
     d.add_argument("--isolation", default="r_delta", help="r_Δ key (r_delta = the default rule, r_delta_paper, …)")
     d.set_defaults(fn=cmd_detect)

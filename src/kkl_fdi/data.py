@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import qmc
 
 from .artifacts import atomic_save_npz, atomic_write_json, config_hash, check_config, require
 from .design import ObserverDesign
@@ -26,6 +25,7 @@ from .utils import check_nonneg
 
 def lhs(n: int, box, dim: int, seed: int) -> np.ndarray:
     """``n`` Latin-hypercube points in box^dim (scipy.stats.qmc, seeded)."""
+    from scipy.stats import qmc   # here, not at the top: importing scipy.stats costs most of a second
     if int(n) < 1:
         raise ValueError(f"n_traj: need at least 1 initial condition, got {n}")
     lo, hi = float(box[0]), float(box[1])

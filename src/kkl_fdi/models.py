@@ -32,6 +32,34 @@ def mlp(n_in: int, n_out: int, hidden: int = 250, layers: int = 3) -> nn.Sequent
     return nn.Sequential(*mods)
 
 
+def mlp_tangent(net: nn.Sequential, h: torch.Tensor, dh: torch.Tensor):
+    """(net(h), J_net(h)·dh) for an MLP of Linear and ReLU layers, in one pass.
+
+    The value and the tangent are stacked along the batch, so each layer is one matrix product over
+    twice the rows (the bias enters the value half only, ReLU's derivative masks the tangent). This is
+    forward-mode differentiation written out for this architecture: the same numbers as
+    ``torch.func.jvp`` (see the tests), at about half its cost on the CPU, and differentiable."""
+    n = h.shape[0]
+    s = torch.cat([h, dh], 0)
+    for m in net:
+        if isinstance(m, nn.Linear):
+            s = s @ m.weight.T
+            s = torch.cat([s[:n] + m.bias, s[n:]], 0)
+        elif isinstance(m, nn.ReLU):
+            on = s[:n] > 0
+            s = s * torch.cat([on, on], 0)
+        else:  # pragma: no cover - the maps are built from Linear and ReLU only
+            raise TypeError(f"net: no tangent rule for {type(m).__name__}")
+    return s[:n], s[n:]
+
+
+def exact(t: torch.Tensor):
+    """A context in which matrix products run in the tensors' own precision even under an enclosing
+    ``torch.autocast`` (training may run the MLPs in bfloat16; the linear read-outs of the phases
+    cancel large, nearly equal numbers and must not be rounded to 8 bits)."""
+    return torch.autocast(t.device.type, enabled=False)
+
+
 def _buf(module: nn.Module, name: str, value) -> None:
     module.register_buffer(name, torch.as_tensor(np.asarray(value), dtype=torch.float32))
 
@@ -57,6 +85,11 @@ class PaperT(_Base):
 
     def forward(self, x):
         return self.net((x - self.x_mean) / self.x_std) * self.z_std + self.z_mean
+
+    def value_and_tangent(self, x, v):
+        """(T(x), (∂T/∂x)(x) v), the two terms of the KKL PDE residual."""
+        y, dy = mlp_tangent(self.net, (x - self.x_mean) / self.x_std, v / self.x_std)
+        return y * self.z_std + self.z_mean, dy * self.z_std
 
     def loss(self, x, z):
         return (((self(x) - z) / self.z_std) ** 2).mean()
@@ -97,7 +130,8 @@ class _GeoCommon(_Base):
 
     def shift_free(self, z):
         """z − Σ_i ℓ_i(z) g_i: invariant to 2π shifts of measured phases and to common shifts."""
-        return z - self.levels(z) @ self.G.to(z.dtype)
+        with exact(z):
+            return z - self.levels(z) @ self.G.to(z.dtype)
 
     def embed_x(self, x):
         """sin, cos of x_j − x_ref for j ≠ ref: a function on the torus modulo common shifts."""
@@ -117,10 +151,22 @@ class GeoT(_GeoCommon):
         _buf(self, "p_std", stats["p_std"])
 
     def linear_part(self, x):
-        return x[..., self.measured] @ self.G.to(x.dtype)
+        with exact(x):
+            return x[..., self.measured] @ self.G.to(x.dtype)
 
     def forward(self, x):
         return self.linear_part(x) + self.net(self.embed_x(x)) * self.p_std + self.p_mean
+
+    def value_and_tangent(self, x, v):
+        """(T(x), (∂T/∂x)(x) v): the embedding's tangent is [cos d, −sin d]·dd for the phase differences d."""
+        r = self.measured[self.ref]
+        idx = [j for j in range(self.n_x) if j != r]
+        d = x[..., idx] - x[..., r:r + 1]
+        dd = v[..., idx] - v[..., r:r + 1]
+        sd, cd = torch.sin(d), torch.cos(d)
+        y, dy = mlp_tangent(self.net, torch.cat([sd, cd], -1), torch.cat([cd * dd, -sd * dd], -1))
+        return (self.linear_part(x) + y * self.p_std + self.p_mean,
+                self.linear_part(v) + dy * self.p_std)
 
     def loss(self, x, z):
         target = (z - self.linear_part(x) - self.p_mean) / self.p_std

@@ -86,3 +86,234 @@ def load_observer(variant: str | None = None, root=None, expect: dict | None = N
     variant = variant or default_variant(root)
     return KKLObserver.load(observer_dir(variant, root), expect=expect)
 
+
+
+# ------------------------------------------------------------------------------- trained observers
+#: The settings that decide a trained observer, besides its variant and its training data.
+TRAINING_KEYS = ("epochs", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v", "hidden", "layers", "seed",
+                 "precision")
+
+
+def observer_settings(variant: str, params: dict) -> dict:
+    """Training settings of ``variant`` from notebook 3's parameters (the noise augmentation
+    ``noise_v_geometry`` applies to the geometry-aware observer only)."""
+    out = {k: params[k] for k in TRAINING_KEYS if k != "noise_v"}
+    out["noise_v"] = float(params["noise_v_geometry"]) if variant == "geometry" else 0.0
+    return out
+
+
+def bank_settings(variant: str, params: dict) -> dict:
+    """Settings of the bank's observers from notebook 8's parameters (noise augmentation for the
+    geometry-aware variant only)."""
+    out = {k: params[k] for k in BANK_KEYS}
+    out["noise_v"] = float(params["noise_v"]) if variant == "geometry" else 0.0
+    return out
+
+
+def _same_training(saved: dict, want: dict) -> bool:
+    from .artifacts import diff_keys
+    return not diff_keys(want, {k: saved.get(k, "<missing>") for k in want})
+
+
+def obtain_observer(variant: str, root=None, progress: bool = False, **settings):
+    """The observer of ``variant`` trained with ``settings`` (see :data:`TRAINING_KEYS`) on the saved
+    training set, and whether it was ``"loaded"`` or ``"trained"``.
+
+    A saved observer is reused only when it was trained with exactly these settings on exactly this
+    training set; otherwise it is trained now (notebook 3's recipe, :func:`kkl_fdi.training.train`)
+    and saved. Inside the book's workflow the training job has already made it, and a mismatch raises
+    instead of training inside a notebook."""
+    from .artifacts import build_mode
+    missing = [k for k in TRAINING_KEYS if k not in settings]
+    if missing:
+        raise ValueError(f"settings: missing training setting(s) {missing}")
+    system, design, _ = load_setup(root)
+    train_ds = load_dataset("train", root)
+    want = {**{k: settings[k] for k in TRAINING_KEYS}, "train_data": train_ds.config}
+    d = observer_dir(variant, root)
+    why = "no saved observer"
+    if (d / "config.json").exists():
+        try:
+            obs = KKLObserver.load(d)
+            if _same_training(obs.meta.get("training", {}), want) and obs.Tstar.hidden == settings["hidden"]:
+                return obs, "loaded"
+            why = "the saved observer was trained with other settings or data"
+        except ValueError as e:
+            why = str(e)
+    if build_mode():
+        raise RuntimeError(f"observer {variant!r} under {d}: {why}; in the book's workflow the training job "
+                           "makes it (a notebook never trains there)")
+    return train_observer(variant, root, progress=progress, **settings), "trained"
+
+
+def train_observer(variant: str, root=None, progress: bool = False, **settings) -> KKLObserver:
+    """Train the observer of ``variant`` on the saved training set (validation set for the loss
+    curve) and save it with its training settings, data configuration and loss history."""
+    from .training import train
+    system, design, _ = load_setup(root)
+    train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
+    kw = {k: settings[k] for k in TRAINING_KEYS}
+    T, Ts, hist, info = train(system, design, train_ds, variant, val_dataset=val_ds, progress=progress,
+                              epochs=kw["epochs"], batch_size=kw["batch_size"], lr=kw["lr"],
+                              lambda_pde=kw["lambda_pde"], pde_batch=kw["pde_batch"], noise_v=kw["noise_v"],
+                              hidden=kw["hidden"], layers=kw["layers"], seed=kw["seed"], precision=kw["precision"])
+    meta = {"dt": train_ds.dt, "training": {**kw, "train_data": train_ds.config, "seconds": info["train_seconds"],
+                                            "threads": info.get("threads")}, "history": hist}
+    obs = KKLObserver(system, design, variant, T, Ts, meta)
+    obs.save(observer_dir(variant, root))
+    return obs
+
+
+def bank_variant(system, variant: str | None = None) -> str:
+    """The variant of the bank's observers: ``variant`` if given (``geometry`` falls back to ``paper`` on
+    a system that is not a phase network), else the last of :func:`variants_for` (the geometry-aware one
+    for a phase network, the paper's otherwise)."""
+    if variant == "geometry" and not system.phase_symmetric:
+        return "paper"
+    return variant or variants_for(system)[-1]
+
+
+#: The settings that decide one observer of the bank.
+BANK_KEYS = ("epochs", "max_samples", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v", "hidden", "layers",
+             "seed", "precision")
+
+
+def obtain_bank(variant: str, sensors=None, root=None, **settings) -> dict:
+    """{i: (KKLObserver, how)} for the bank's observers without sensor i: loaded when saved with exactly
+    these settings and training set, else trained now (outside the workflow) and saved."""
+    from .artifacts import build_mode
+    system, design, _ = load_setup(root)
+    sensors = list(range(1, system.n_y + 1)) if sensors is None else [int(s) for s in sensors]
+    train_ds = load_dataset("train", root)
+    want = {**{k: settings[k] for k in BANK_KEYS}, "variant": variant, "train_data": train_ds.config}
+    out = {}
+    for s in sensors:
+        d = observer_dir("bank", root) / f"without_{s}"
+        why = "no saved observer"
+        if (d / "config.json").exists():
+            try:
+                obs = KKLObserver.load(d)
+                if _same_training(obs.meta.get("training", {}), want):
+                    out[s] = (obs, "loaded")
+                    continue
+                why = "the saved observer was trained with other settings or data"
+            except ValueError as e:
+                why = str(e)
+        if build_mode():
+            raise RuntimeError(f"bank observer without sensor {s} under {d}: {why}; in the book's workflow its "
+                               "training job makes it")
+        out[s] = (train_bank_observer(variant, s, root, **settings), "trained")
+    return out
+
+
+def train_bank_observer(variant: str, sensor: int, root=None, **settings) -> KKLObserver:
+    """Train and save the bank's observer without ``sensor`` (1-based), see :mod:`kkl_fdi.bank`."""
+    from .bank import train_bank
+    system, design, _ = load_setup(root)
+    train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
+    kw = {k: settings[k] for k in BANK_KEYS}
+    obs, _info = train_bank(system, design, train_ds, val_ds, variant=variant, sensors=[sensor], **kw)[sensor]
+    obs.meta["training"]["train_data"] = train_ds.config
+    obs.save(observer_dir("bank", root) / f"without_{sensor}")
+    return obs
+
+
+# ------------------------------------------------------------------------------- setup and data
+#: Parameters of notebook 1 that decide the system and the observer design (setup.json).
+SETUP_KEYS = ("system_config", "form", "n_nodes", "measured", "random_seed", "lambda_range")
+#: Parameters of notebook 2 that decide the datasets.
+DATA_KEYS = ("n_train", "n_val", "n_test", "seed_train", "seed_val", "seed_test", "t_end", "n_samples", "burn_in",
+             "sigma", "noise_seed")
+
+
+def setup_from_parameters(params: dict):
+    """(system, design) of notebook 1's parameters (see :data:`SETUP_KEYS`)."""
+    from .systems import from_parameters
+    system = from_parameters(params["system_config"], params["form"], params["n_nodes"], params["measured"],
+                             params["random_seed"])
+    return system, ObserverDesign(system.n_x, system.n_y, tuple(params["lambda_range"]))
+
+
+def obtain_setup(system, design, root=None):
+    """(path, how): ``setup.json`` for this system and design: kept when it already holds exactly them
+    (``"kept"``), else written (``"saved"``; inside the book's workflow the setup job writes it, and a
+    mismatch raises instead)."""
+    from .artifacts import build_mode
+    p = artifacts_dir(root) / "setup.json"
+    want = {"system": system.config, "design": design.config()}
+    if p.exists():
+        have = json.loads(p.read_text())
+        have.pop("hash", None)
+        if json.dumps(have, sort_keys=True) == json.dumps(want, sort_keys=True):
+            return p, "kept"
+    if build_mode():
+        raise RuntimeError(f"setup: {p} does not hold this system and design; in the book's workflow the setup "
+                           "job writes it")
+    return save_setup(system, design, root), "saved"
+
+
+def dataset_recipes(params: dict) -> dict:
+    """{name: keyword arguments of :func:`kkl_fdi.data.generate`} of notebook 2's parameters: the
+    training, validation and test sets, and the test set again with process and measurement noise."""
+    common = dict(t_end=params["t_end"], n_samples=params["n_samples"], burn_in=params["burn_in"])
+    return {"train": dict(n_traj=params["n_train"], seed=params["seed_train"], **common),
+            "val": dict(n_traj=params["n_val"], seed=params["seed_val"], **common),
+            "test": dict(n_traj=params["n_test"], seed=params["seed_test"], **common),
+            "test_noisy": dict(n_traj=params["n_test"], seed=params["seed_test"], sigma_w=params["sigma"],
+                               sigma_v=params["sigma"], noise_seed=params["noise_seed"], **common)}
+
+
+def _recipe_config(system, design, kw: dict) -> dict:
+    """The part of a dataset's saved configuration that its recipe decides."""
+    seed = int(kw["seed"])
+    return {"system": system.config, "design": design.config(), "n_traj": int(kw["n_traj"]), "seed": seed,
+            "t_end": float(kw["t_end"]), "n_samples": int(kw["n_samples"]), "burn_in": float(kw["burn_in"]),
+            "sigma_w": float(kw.get("sigma_w", 0.0)), "sigma_v": float(kw.get("sigma_v", 0.0)),
+            "noise_seed": int(kw.get("noise_seed", seed + 1)), "ic": "lhs"}
+
+
+def make_datasets(root=None, **params) -> float:
+    """Simulate and save the four datasets of notebook 2's parameters; returns the seconds it took (also
+    saved, as ``data/generation.json``)."""
+    import time
+
+    from .data import generate
+    system, design, _ = load_setup(root)
+    t0 = time.perf_counter()
+    sets = {name: generate(system, design, **kw) for name, kw in dataset_recipes(params).items()}
+    seconds = time.perf_counter() - t0
+    for name, ds in sets.items():
+        ds.save(dataset_path(name, root))
+    atomic_write_json(artifacts_dir(root) / "data" / "generation.json", {"seconds": seconds})
+    return seconds
+
+
+def obtain_datasets(root=None, **params):
+    """(datasets, seconds, how): the four datasets of notebook 2's parameters, loaded when the saved ones
+    were made by exactly these recipes (``"loaded"``), else simulated now and saved (``"made"``; inside
+    the book's workflow the data job makes them, and a mismatch raises instead). ``seconds`` is the time
+    their simulation took."""
+    from .artifacts import build_mode
+    system, design, _ = load_setup(root)
+    recipes = dataset_recipes(params)
+    why = None
+    for name, kw in recipes.items():
+        p = dataset_path(name, root).with_suffix(".json")
+        if not p.exists():
+            why = f"{p} is missing"
+            break
+        have = json.loads(p.read_text())
+        want = _recipe_config(system, design, kw)
+        if json.dumps({k: have.get(k) for k in want}, sort_keys=True, default=float) != json.dumps(
+                want, sort_keys=True, default=float):
+            why = f"{p} was made by another recipe"
+            break
+    how = "loaded"
+    if why is not None:
+        if build_mode():
+            raise RuntimeError(f"datasets: {why}; in the book's workflow the data job makes them")
+        make_datasets(root, **params)
+        how = "made"
+    gen = artifacts_dir(root) / "data" / "generation.json"
+    seconds = json.loads(gen.read_text())["seconds"] if gen.exists() else float("nan")
+    return {name: load_dataset(name, root) for name in recipes}, seconds, how

@@ -23,11 +23,14 @@ def time_grid(t_end: float = 30.0, n_samples: int = 4000, t_start: float = 0.0) 
 
 
 def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None,
-        device: str | torch.device | None = None, stats: dict | None = None) -> np.ndarray:
+        device: str | torch.device | None = None, stats: dict | None = None,
+        noise: np.ndarray | None = None) -> np.ndarray:
     """Integrate a batch of initial conditions ``x0`` (B, n_x) on the grid ``t``; returns (B, T, n_x).
 
-    One RK4 step per sample interval, with the process noise held constant over the step. When a
-    dict ``stats`` is given, the largest realised |w| is stored in it as ``w_abs_max``.
+    One RK4 step per sample interval, with the process noise held constant over the step: drawn
+    from ``seed`` for the whole batch at each step, or given as ``noise`` (B, T − 1, n_x), the values
+    of w on each interval (so that each record can carry noise of its own seed). When a dict
+    ``stats`` is given, the largest realised |w| is stored in it as ``w_abs_max``.
     """
     if sigma_w < 0:
         raise ValueError(f"sigma_w: noise level must be ≥ 0, got {sigma_w}")
@@ -37,7 +40,11 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
     if x0.shape[-1] != system.n_x:
         raise ValueError(f"x0: expected {system.n_x} states per initial condition, got {x0.shape[-1]}")
-    gen = np.random.default_rng(int(seed if seed is not None else 0)) if sigma_w > 0 else None
+    if noise is not None:
+        noise = np.asarray(noise, dtype=np.float64)
+        if noise.shape != (x0.shape[0], t.size - 1, system.n_x):
+            raise ValueError(f"noise: expected shape {(x0.shape[0], t.size - 1, system.n_x)}, got {noise.shape}")
+    gen = np.random.default_rng(int(seed if seed is not None else 0)) if sigma_w > 0 and noise is None else None
     if dev.type == "cpu":  # small batches: numpy has far less per-operation overhead than torch
         x, f, to_np = x0.copy(), system.f_numpy, (lambda a: a)
     else:
@@ -47,8 +54,8 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     out[:, 0] = x0
     w_max = 0.0
     for k, dt in enumerate(dts):
-        if gen is not None:
-            w_np = sigma_w * gen.standard_normal(x0.shape)
+        if gen is not None or noise is not None:
+            w_np = sigma_w * gen.standard_normal(x0.shape) if noise is None else noise[:, k]
             w_max = max(w_max, float(np.abs(w_np).max()))
             w = w_np if dev.type == "cpu" else torch.as_tensor(w_np, device=dev)
             g = lambda s, w=w: f(s) + w  # noqa: E731

@@ -198,3 +198,12 @@ def make_system(config: dict) -> System:
     if kind == "rossler":
         return rossler(**cfg)
     raise ValueError(f"system: unknown system {kind!r}; known: 'kuramoto', 'rossler'")
+
+
+def from_parameters(system_config=None, form: str = "authors", n_nodes: int = 10, measured=None,
+                    random_seed: int = 0) -> System:
+    """The system of notebook 01's parameters: ``system_config`` when given (any system), else a
+    Kuramoto network of the given form, size, measured nodes (1-based) and network seed."""
+    if system_config:
+        return make_system(system_config)
+    return kuramoto(form, n=n_nodes, measured=measured, seed=random_seed)

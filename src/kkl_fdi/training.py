@@ -19,14 +19,21 @@ from .models import build_maps, fit_stats
 from .utils import default_device, seed_everything
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
 def pde_residual(T, f, A_diag: torch.Tensor, B_h):
     """Return a function x ↦ (∂T/∂x)(x) f(x) − A T(x) − B h(x) for a batch x (N, n_x).
 
-    ``A_diag`` is the diagonal of A (A is diagonal); ``B_h(x)`` returns B h(x). One JVP gives
-    T(x) and its directional derivative along f(x) together.
+    ``A_diag`` is the diagonal of A (A is diagonal); ``B_h(x)`` returns B h(x). One forward-mode pass
+    gives T(x) and its directional derivative along f(x) together: the map's own
+    ``value_and_tangent`` when it has one (the value and the tangent stacked through the MLP, see
+    :func:`kkl_fdi.models.mlp_tangent`), else ``torch.func.jvp``.
     """
+    own = getattr(T, "value_and_tangent", None)
+
     def res(x):
-        Tx, dT = jvp(T, (x,), (f(x),))
+        Tx, dT = own(x, f(x)) if own is not None else jvp(T, (x,), (f(x),))
         return dT - A_diag * Tx - B_h(x)
     return res
 
@@ -40,7 +47,8 @@ def pde_residual_jacobian(T, f, A_diag, B_h, x):
 
 def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, batch_size: int = 1024,
           lr: float = 1e-3, lambda_pde: float = 0.1, pde_batch: int = 256, noise_v: float = 0.0, hidden: int = 250, layers: int = 3, seed: int = 0,
-          val_dataset=None, device=None, progress: bool = True, max_samples: int | None = None):
+          val_dataset=None, device=None, progress: bool = True, max_samples: int | None = None,
+          precision: str = "fp32"):
     """Train T_θ and T*_η jointly on the post-burn-in (x, z) pairs of ``dataset``.
 
     Adam with a cosine learning-rate schedule (lr → lr/100). The PDE residual is evaluated on the
@@ -83,7 +91,11 @@ def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, 
     A_diag = torch.as_tensor(design.eig_diag, dtype=torch.float32, device=dev)
     Bm = torch.as_tensor(design.B.T, dtype=torch.float32, device=dev)  # (n_y, n_z)
     meas = list(system.measured)
-    B_h = lambda x: x[..., meas] @ Bm  # noqa: E731
+    from .models import exact
+
+    def B_h(x):
+        with exact(x):
+            return x[..., meas] @ Bm
     f = lambda x: system.f_torch(x)  # noqa: E731
     zdot = (A_diag * Z + B_h(X))
     pde_scale = float(zdot.std()) + 1e-8
@@ -111,9 +123,10 @@ def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, 
         for b in range(steps_per_epoch):
             idx = perm[b * batch_size:(b + 1) * batch_size]
             xb, zb = X[idx], Z[idx]
-            lt, ls = T.loss(xb, zb), Ts.loss(xb, Zin[idx])
-            lp = ((res(xb[:pde_batch]) / pde_scale).pow(2).mean() if lambda_pde > 0
-                  else torch.zeros((), device=dev))
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+                lt, ls = T.loss(xb, zb).float(), Ts.loss(xb, Zin[idx]).float()
+                lp = ((res(xb[:pde_batch]).float() / pde_scale).pow(2).mean() if lambda_pde > 0
+                      else torch.zeros((), device=dev))
             loss = lt + ls + lambda_pde * lp
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -131,5 +144,5 @@ def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, 
                 hist["val_Tstar"].append(Ts.loss(*val).item())
         bar.set_postfix(T=f"{sums[0]:.2e}", Ts=f"{sums[1]:.2e}", pde=f"{sums[2]:.2e}")
     info = {"train_seconds": time.perf_counter() - t0, "n_samples": int(n), "pde_scale": pde_scale,
-            "device": str(dev)}
+            "device": str(dev), "threads": torch.get_num_threads(), "precision": precision}
     return T.cpu().eval(), Ts.cpu().eval(), hist, info

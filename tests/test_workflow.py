@@ -1,0 +1,240 @@
+"""The book's Snakemake workflow on the tiny profile, in a copy of the repository: a whole build, and
+what each kind of change makes it rerun (the dry runs list the jobs Snakemake would execute)."""
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILE = "src/kkl_fdi/profiles/tiny.yaml"
+sys.path.insert(0, str(ROOT / "workflow"))
+import jobs as J  # noqa: E402
+
+pytestmark = pytest.mark.workflow
+
+
+def copy_repo(dst: Path) -> Path:
+    """The working tree's files (tracked and untracked, not ignored) copied to ``dst``."""
+    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT,
+                         capture_output=True, check=True).stdout.decode().split("\0")
+    for rel in filter(None, out):
+        src = ROOT / rel
+        if src.is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+    return dst
+
+
+def env_for(repo: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "KKL_FDI_ARTIFACTS"}
+    env["PYTHONPATH"] = str(repo / "src")           # the copy's package, in the jobs and their kernels
+    return env
+
+
+def build(repo: Path, *extra, check=True, dry=False):
+    cmd = [sys.executable, "tools/build_book.py", "--profile", PROFILE, "--cores", "2"]
+    cmd += (["--dry-run"] if dry else []) + (["--", *extra] if extra else [])
+    p = subprocess.run(cmd, cwd=repo, env=env_for(repo), capture_output=True, text=True)
+    if check and p.returncode != 0:
+        raise AssertionError(f"build failed ({p.returncode}):\n{p.stdout[-6000:]}\n{p.stderr[-6000:]}")
+    return p
+
+
+def would_run(repo: Path) -> set:
+    """The jobs a build would execute now (Snakemake's dry run, job-stats table)."""
+    p = build(repo, dry=True)
+    out = p.stdout + p.stderr
+    if "Nothing to be done" in out:
+        return set()
+    table = out.split("Job stats:", 1)[1]
+    names = set()
+    for line in table.splitlines()[3:]:
+        m = re.match(r"^(\S+)\s+\d+\s*$", line)
+        if m and m.group(1) != "total":
+            names.add(m.group(1))
+        elif names and not line.strip():
+            break
+    return names
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    keep = os.environ.get("KKL_FDI_TEST_REPO")   # developers: reuse a built copy between runs
+    if keep and (Path(keep) / "_build/html/index.html").exists():
+        return Path(keep)
+    r = copy_repo(Path(keep) if keep else tmp_path_factory.mktemp("book"))
+    t0 = time.perf_counter()
+    build(r)
+    print(f"tiny build: {time.perf_counter() - t0:.0f} s")
+    return r
+
+
+def records(repo: Path) -> dict:
+    return {p.stem: p.stat().st_mtime_ns for p in (repo / J.TIMINGS).glob("*.json")}
+
+
+def test_tiny_build_makes_every_page_and_artefact(repo):
+    table = J.job_table(repo / PROFILE)
+    for job in table.values():
+        for f in job.outputs:
+            assert (repo / f).exists(), f"{job.name}: {f} missing"
+    assert (repo / "_build/html/index.html").exists()
+    for page in J.pages(table):
+        assert (repo / "_build/html" / f"{page}.html").exists(), page
+    import pandas as pd
+    from kkl_fdi.benchmark import METHODS
+    dec = pd.read_csv(repo / J.ART / "benchmark" / "sigma_0.02_decisions.csv.gz")
+    assert set(dec["method"]) == set(METHODS)                     # every method ran, on the same records
+    assert dec.groupby("method")["run"].nunique().nunique() == 1
+    for chain, variants in (("kuramoto6", {"paper", "geometry"}), ("rossler", {"paper"})):
+        obs = repo / J.ART / "systems" / chain / "observers"
+        assert {p.name for p in obs.iterdir() if (p / "weights.pt").exists()} == variants
+    # a job record per job; the notebook pages carry their run-file titles
+    assert set(records(repo)) == set(table)
+    nb = json.loads((repo / J.EXECUTED / "06_case_b.ipynb").read_text())
+    assert "".join(nb["cells"][0]["source"]).startswith("# Fig. 2 (b): Abrupt degradation of sensors 1 and 5")
+    nb = json.loads((repo / J.EXECUTED / "sys_rossler_09_benchmark.ipynb").read_text())
+    assert "".join(nb["cells"][0]["source"]).startswith("# Rössler system (x1, x2 measured): FDI benchmark")
+
+
+def test_second_build_executes_nothing(repo):
+    before = records(repo)
+    html = (repo / "_build/html/index.html").stat().st_mtime_ns
+    p = build(repo)
+    assert "Nothing to be done" in p.stdout + p.stderr
+    assert records(repo) == before
+    assert (repo / "_build/html/index.html").stat().st_mtime_ns == html
+
+
+def edited(path: Path, text: str):
+    """Context manager: append ``text`` to ``path``, restore it afterwards."""
+    class _Edit:
+        def __enter__(self):
+            self.old = path.read_bytes()
+            path.write_bytes(self.old + text.encode())
+
+        def __exit__(self, *exc):
+            path.write_bytes(self.old)
+    return _Edit()
+
+
+def test_prose_edit_reruns_only_the_render(repo):
+    with edited(repo / "book/intro.md", "\nOne more sentence.\n"):
+        assert would_run(repo) == {"render", "all"}
+    assert would_run(repo) == set()
+
+
+def test_fig2_case_parameters_rerun_that_case_and_its_readers(repo):
+    runs = repo / "notebooks/fig2_cases.yml"
+    old = runs.read_text()
+    runs.write_text(old.replace("parameters: {case: b}", "parameters: {case: b, seed: 1}"))
+    try:
+        assert would_run(repo) == {"06_case_b", "07_fig2", "90_performance", "render", "all"}
+    finally:
+        runs.write_text(old)
+
+
+@pytest.mark.parametrize("module", ["fdi.py", "plotting.py"])
+def test_library_edits_do_not_retrain(repo, module):
+    with edited(repo / "src/kkl_fdi" / module, "\n# an edit\n"):
+        jobs = would_run(repo)
+    assert jobs and "render" in jobs
+    assert not {j for j in jobs if j.startswith(("train_", "bench_"))}, jobs
+    if module == "fdi.py":
+        assert {"04_bounds", "05_isolation", "06_case_a"} <= jobs
+
+
+def test_run_file_errors_stop_the_build_before_any_job(repo):
+    runs = repo / "notebooks/fig2_cases.yml"
+    old = runs.read_text()
+    try:
+        for bad, msg in ((old.replace("name: 06_case_b", "name: 06_case_a"), "duplicate page or job name '06_case_a'"),
+                         (old.replace("{case: b}", "{case: b, sigmaa: 0.1}"), "unknown parameter(s) ['sigmaa']"),
+                         (old.replace('  title: "Fig. 2 (c): Smooth sigmoidal fault in sensor 2"\n', ""),
+                          "fig2_cases.yml: entry 3 (06_case_c) has no 'title'")):
+            runs.write_text(bad)
+            before = records(repo)
+            p = build(repo, check=False)
+            assert p.returncode != 0
+            assert msg in p.stdout + p.stderr
+            assert records(repo) == before
+    finally:
+        runs.write_text(old)
+
+
+def test_killed_build_resumes_without_redoing_finished_jobs(repo, tmp_path):
+    """Kill a build in the middle (SIGKILL, the worst case), then build again: the jobs that the engine
+    had recorded as finished are not redone, the others are, and no artefact is left half-written."""
+    cases = [f"06_case_{c}" for c in "abcde"]
+    t0 = time.time()
+    out = tmp_path / "build.log"
+    cmd = [sys.executable, "tools/build_book.py", "--profile", PROFILE, "--cores", "2", "--", "--forcerun", *cases]
+    with open(out, "w") as fh:
+        proc = subprocess.Popen(cmd, cwd=repo, env=env_for(repo), stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+    def finished():
+        return set(re.findall(r"Finished jobid: \d+ \(Rule: (06_case_\w)\)", out.read_text())) & set(cases)
+    deadline = time.time() + 300
+    while len(finished()) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = finished()
+    assert 2 <= len(done) < len(cases), (done, out.read_text()[-3000:])
+    rec = repo / J.TIMINGS
+    stamps = {c: (rec / f"{c}.json").stat().st_mtime_ns for c in done}
+    # nothing half-written: every artefact that exists parses, and no temporary file is left
+    for f in (repo / J.ART / "fdi").glob("*"):
+        assert not f.name.startswith("."), f"temporary file left: {f}"
+        json.loads(f.read_text()) if f.suffix == ".json" else np.load(f)
+    started = set(re.findall(r"\[book\] start (06_case_\w)", out.read_text()))
+    p = build(repo)
+    assert "releasing the lock of a build that was killed" in p.stdout
+    assert {c: (rec / f"{c}.json").stat().st_mtime_ns for c in done} == stamps   # finished: not redone
+    for c in started - done:                                                    # killed mid-way: redone
+        assert (rec / f"{c}.json").stat().st_mtime > t0, c
+    assert would_run(repo) == set()
+
+
+def test_toc_lists_every_executed_page():
+    """Every page the build executes is in _toc.yml, and the toc names no notebook it does not build."""
+    def files(node):
+        if isinstance(node, dict):
+            if "file" in node:
+                yield node["file"]
+            for v in node.values():
+                yield from files(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from files(v)
+    toc = {f for f in files(yaml.safe_load((ROOT / "_toc.yml").read_text())) if f.startswith("notebooks/")}
+    assert toc == J.pages(J.job_table())
+
+
+def test_job_inputs_name_the_modules_each_job_imports():
+    table = J.job_table()
+    train = set(table["train_main_geometry"].inputs)
+    assert "src/kkl_fdi/training.py" in train and "src/kkl_fdi/models.py" in train
+    assert not {"src/kkl_fdi/plotting.py", "src/kkl_fdi/fdi.py"} & train
+    assert "src/kkl_fdi/fdi.py" in table["04_bounds"].inputs
+    assert "src/kkl_fdi/plotting.py" in table["03_observer"].inputs
+    assert "notebooks/06_fault_case.ipynb" in table["06_case_a"].inputs
+
+
+def test_benchmark_chunks_split_records_by_seed():
+    table = J.job_table()
+    chunks = [j for j in table.values() if j.kind == "bench_chunk" and j.params["label"] == "sigma_0.02"]
+    assert len(chunks) > 1
+    assert sorted(j.params["job"] for j in chunks) == list(range(len(chunks)))
+    gather = table["bench_main_sigma_0.02_gather"]
+    assert all(f in gather.inputs for j in chunks for f in j.writes)

@@ -1,0 +1,470 @@
+"""The book's jobs, declared as data: read by ``workflow/Snakefile``, the job runner and the tests.
+
+The run files are the one place that says which pages exist:
+
+* ``notebooks/fig2_cases.yml`` — one page per Fig. 2 case (``06_fault_case`` run once per entry);
+* ``notebooks/benchmark_runs.yml`` — one benchmark page per entry (``09_benchmark``);
+* ``notebooks/systems.yml`` — the chain of notebooks again, once per further system.
+
+Every entry carries its page title. :func:`job_table` turns them into jobs. A notebook job executes
+one notebook with papermill; the other jobs are the heavy computations that the notebooks only read:
+training an observer (one job per variant and per left-out sensor of the bank) and the benchmark
+(calibration, chunks of records split by seed, and the gathering of the chunks). Each job declares
+the files it reads (the source notebook or the job script, the package modules it imports, the
+artefacts of earlier jobs) and the files it writes, so the workflow engine reruns exactly what a
+change touches.
+
+Errors in the run files (an unknown notebook or parameter, a duplicate page name, a missing title)
+raise :class:`RunFileError` naming the file and the entry, before any job starts.
+"""
+from __future__ import annotations
+
+import ast
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+NB_DIR = ROOT / "notebooks"
+PKG = ROOT / "src" / "kkl_fdi"
+BUILD = "_build"
+ART = f"{BUILD}/artifacts"            # the main chain's artefacts (kkl_fdi.artifacts.artifacts_dir)
+EXECUTED = f"{BUILD}/executed/notebooks"
+TIMINGS = f"{BUILD}/logs/jobs"         # one JSON per job: start, end, wall and CPU seconds
+RUNNER = "workflow/scripts/run_job.py"
+DATASETS = ("train", "val", "test", "test_noisy")
+#: The notebooks of one chain, in order. 06 and 09 are templates: the main chain runs them once per
+#: entry of fig2_cases.yml and benchmark_runs.yml; a further system lists them with their parameters.
+CHAIN = ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "06_fault_case", "08_bank",
+         "09_benchmark")
+TEMPLATES = ("06_fault_case", "09_benchmark")
+#: Benchmark records per chunk job (records are split by their seed index, see kkl_fdi.benchmark).
+RECORDS_PER_JOB = 320
+
+
+class RunFileError(ValueError):
+    """A run file (or a profile) names something that does not exist, or misses a required key."""
+
+
+@dataclass
+class Job:
+    name: str                       # unique; a notebook job's name is its page name
+    kind: str                       # notebook | setup | data | train | train_bank | bench_calib | bench_chunk | bench_gather
+    chain: str                      # "main" or the name of a further system
+    artifacts: str                  # the chain's artefact folder, relative to the repository
+    params: dict                    # papermill parameters (notebook) or the job's own arguments
+    reads: list = field(default_factory=list)     # artefacts of earlier jobs
+    writes: list = field(default_factory=list)    # artefacts this job writes
+    notebook: str | None = None     # source notebook (stem) of a notebook job
+    title: str | None = None        # page title of a notebook job ("# ..." replaces the first heading)
+    chain_title: str | None = None  # prefix of every page of a further system
+    kind_cells: str = "phase"       # which tagged cells a notebook keeps (kkl_fdi.book.select_cells)
+    threads: int = 1
+
+    @property
+    def executed(self) -> str | None:
+        return f"{EXECUTED}/{self.name}.ipynb" if self.kind == "notebook" else None
+
+    @property
+    def timing(self) -> str:
+        return f"{TIMINGS}/{self.name}.json"
+
+    @property
+    def code(self) -> list:
+        """The code the job runs: its notebook or script, the runner, and the package modules."""
+        src = [f"notebooks/{self.notebook}.ipynb"] if self.notebook else []
+        return src + [RUNNER, "workflow/jobs.py"] + package_files(self)
+
+    @property
+    def inputs(self) -> list:
+        return sorted(set(self.code) | set(self.reads))
+
+    @property
+    def outputs(self) -> list:
+        out = list(self.writes) + [self.timing]
+        return out + ([self.executed] if self.executed else [])
+
+    def spec(self) -> str:
+        """Everything that decides this job's results besides its input files (the rerun key)."""
+        return json.dumps({"kind": self.kind, "params": self.params, "title": self.title,
+                           "chain_title": self.chain_title, "kind_cells": self.kind_cells,
+                           "threads": self.threads}, sort_keys=True, default=str)
+
+    def encode(self) -> str:
+        """The job as base64 JSON, for the runner's command line (no shell quoting issues)."""
+        import base64
+        return base64.b64encode(json.dumps(asdict(self), sort_keys=True).encode()).decode()
+
+    @classmethod
+    def decode(cls, text: str) -> "Job":
+        import base64
+        return cls(**json.loads(base64.b64decode(text)))
+
+
+# ------------------------------------------------------------------------------------ parameters
+def notebook_parameters(stem: str) -> dict:
+    """The defaults of a notebook's cell tagged ``parameters`` (plain assignments, evaluated)."""
+    path = NB_DIR / f"{stem}.ipynb"
+    if not path.exists():
+        raise RunFileError(f"notebook: {path.relative_to(ROOT)} does not exist")
+    nb = json.loads(path.read_text())
+    cells = [c for c in nb["cells"] if "parameters" in c.get("metadata", {}).get("tags", [])]
+    if len(cells) != 1:
+        raise RunFileError(f"notebook: {path.name} needs exactly one cell tagged 'parameters', has {len(cells)}")
+    ns: dict = {}
+    exec(compile("".join(cells[0]["source"]), str(path), "exec"), {}, ns)
+    return ns
+
+
+def _check_params(where: str, stem: str, params) -> dict:
+    if params is None:
+        return {}
+    if not isinstance(params, dict):
+        raise RunFileError(f"{where}: parameters must be a mapping, got {type(params).__name__}")
+    known = notebook_parameters(stem)
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        raise RunFileError(f"{where}: unknown parameter(s) {unknown} of notebooks/{stem}.ipynb; "
+                           f"known: {sorted(known)}")
+    if "artifacts" in params:
+        raise RunFileError(f"{where}: 'artifacts' is set by the build, not by a run file")
+    return dict(params)
+
+
+def load_profile(path) -> dict:
+    """A profile (``{all: {...}, <notebook>: {...}}``) of parameters that override every run file."""
+    if not path:
+        return {}
+    p = Path(path)
+    if not p.is_absolute():
+        p = ROOT / p
+    if not p.exists():
+        raise RunFileError(f"profile: {path} does not exist")
+    prof = yaml.safe_load(p.read_text()) or {}
+    for stem, params in prof.items():
+        if stem == "all":
+            continue
+        _check_params(f"profile {p.name} [{stem}]", stem, params)
+    return prof
+
+
+def _read_runs(fname: str) -> list:
+    p = NB_DIR / fname
+    runs = yaml.safe_load(p.read_text()) or []
+    if not isinstance(runs, list):
+        raise RunFileError(f"{fname}: must be a list of entries")
+    for k, r in enumerate(runs):
+        if not isinstance(r, dict):
+            raise RunFileError(f"{fname}: entry {k + 1} must be a mapping")
+        for key in ("name", "title"):
+            if not r.get(key):
+                raise RunFileError(f"{fname}: entry {k + 1} ({r.get('name', 'unnamed')}) has no {key!r}")
+    return runs
+
+
+# ------------------------------------------------------------------------------------ the table
+def job_table(profile=None) -> dict:
+    """{name: Job} for the whole book, validated. ``profile``: a path or a parsed profile."""
+    prof = load_profile(profile) if not isinstance(profile, dict) else profile
+    jobs: dict = {}
+
+    def add(job: Job, where: str):
+        if job.name in jobs:
+            raise RunFileError(f"{where}: duplicate page or job name {job.name!r}")
+        jobs[job.name] = job
+
+    cases = _read_runs("fig2_cases.yml")
+    benches = _read_runs("benchmark_runs.yml")
+    main = {"01_model": {}, "02_data": {}, "03_observer": {}, "04_bounds": {}, "05_isolation": {},
+            "06_fault_case": [(r["name"], r.get("parameters"), r["title"], "fig2_cases.yml") for r in cases],
+            "08_bank": {},
+            "09_benchmark": [(r["name"], r.get("parameters"), r["title"], "benchmark_runs.yml") for r in benches]}
+    for job, where in chain_jobs("main", ART, None, None, main, prof, extra_pages=("07_fig2",)):
+        add(job, where)
+    for k, ch in enumerate(_read_runs("systems.yml")):
+        where = f"systems.yml entry {k + 1} ({ch['name']})"
+        nbs = ch.get("notebooks")
+        if not isinstance(nbs, dict):
+            raise RunFileError(f"{where}: 'notebooks' must map notebook names to parameters")
+        for stem in nbs:
+            if stem not in CHAIN:
+                raise RunFileError(f"{where}: unknown notebook {stem!r}; a chain runs {list(CHAIN)}")
+        spec = {}
+        for stem, entry in nbs.items():
+            entry = entry or {}
+            if stem in TEMPLATES:
+                if not entry.get("title"):
+                    raise RunFileError(f"{where}: notebook {stem} is a template and needs a 'title'")
+                spec[stem] = [(f"sys_{ch['name']}_{stem}", entry.get("parameters"), entry["title"], where)]
+            else:
+                extra = set(entry) - {"parameters", "title"}
+                if extra:
+                    raise RunFileError(f"{where}: notebook {stem}: unknown key(s) {sorted(extra)}; "
+                                       "use 'parameters' and 'title'")
+                spec[stem] = entry
+        for job, w in chain_jobs(ch["name"], f"{ART}/systems/{ch['name']}", ch["title"], ch, spec, prof):
+            add(job, w)
+    perf = Job(name="90_performance", kind="notebook", chain="main", artifacts=ART, notebook="90_performance",
+               params=_merge(prof, "90_performance", {}), title=None)
+    perf.reads = (observer_files(ART, "geometry") + observer_files(ART, "paper") + [default_file(ART)]
+                  + [f"{ART}/benchmark/{benches[0]['parameters']['label']}.json"]
+                  + sorted(j.timing for j in jobs.values()))
+    add(perf, "90_performance")
+    return jobs
+
+
+def _merge(prof: dict, stem: str, params: dict) -> dict:
+    """Run-file parameters, then the profile's (a profile shrinks sizes everywhere)."""
+    return {**prof.get("all", {}), **params, **prof.get(stem, {})}
+
+
+def _system_of(params01: dict):
+    from kkl_fdi.pipeline import setup_from_parameters
+    return setup_from_parameters({**notebook_parameters("01_model"), **params01})[0]
+
+
+def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, prof: dict, extra_pages=()):
+    """The jobs of one chain of notebooks with artefact folder ``A``; yields (job, where)."""
+    from kkl_fdi.pipeline import variants_for
+    where0 = "main chain" if chain == "main" else f"systems.yml ({chain})"
+    page = (lambda stem: stem) if chain == "main" else (lambda stem: f"sys_{chain}_{stem}")
+    tag = "main" if chain == "main" else chain
+
+    def entry(stem):
+        e = spec.get(stem, {}) or {}
+        return _check_params(f"{where0}: {stem}", stem, e.get("parameters") if chain != "main" else e), e.get("title")
+
+    p01, _ = entry("01_model")
+    system = _system_of(_merge(prof, "01_model", p01))
+    kind = "phase" if system.phase_symmetric else "general"
+    variants = variants_for(system)
+    n_y = system.n_y
+
+    def nb(stem, name, params, title, reads, writes):
+        return Job(name=name, kind="notebook", chain=chain, artifacts=A, notebook=stem,
+                   params=_merge(prof, stem, params), title=title, chain_title=chain_title,
+                   kind_cells=kind, reads=reads, writes=writes)
+
+    data = [f"{A}/data/{n}.{ext}" for n in DATASETS for ext in ("npz", "json")] + [f"{A}/data/generation.json"]
+    train_val = [f"{A}/data/{n}.{ext}" for n in ("train", "val") for ext in ("npz", "json")]
+    tests = [f"{A}/data/{n}.{ext}" for n in ("test", "test_noisy") for ext in ("npz", "json")]
+    setup = [f"{A}/setup.json"]
+    obs = [f for v in variants for f in observer_files(A, v)]
+    det = [f"{A}/observers/{v}/thresholds_detection.json" for v in variants]
+    iso = [f"{A}/observers/{v}/thresholds_isolation.json" for v in variants]
+    default = [default_file(A)]
+
+    m01 = {**notebook_parameters("01_model"), **_merge(prof, "01_model", p01)}
+    yield Job(name=f"setup_{tag}", kind="setup", chain=chain, artifacts=A,
+              params={k: m01[k] for k in SETUP_KEYS}, writes=setup), where0
+    p, t = entry("01_model")
+    yield nb("01_model", page("01_model"), p, t, setup, []), where0
+    p02, t02 = entry("02_data")
+    m02 = {**notebook_parameters("02_data"), **_merge(prof, "02_data", p02)}
+    yield Job(name=f"data_{tag}", kind="data", chain=chain, artifacts=A, params={k: m02[k] for k in DATA_KEYS},
+              reads=setup, writes=data), where0
+    yield nb("02_data", page("02_data"), p02, t02, setup + data, []), where0
+    p03, t03 = entry("03_observer")
+    m03 = {**notebook_parameters("03_observer"), **_merge(prof, "03_observer", p03)}
+    for v in (m03["variants"] or variants):
+        yield Job(name=f"train_{tag}_{v}", kind="train", chain=chain, artifacts=A,
+                  params={"variant": v, **{k: m03[k] for k in TRAIN_KEYS}},
+                  reads=setup + train_val, writes=observer_files(A, v)), where0
+    yield nb("03_observer", page("03_observer"), p03, t03, setup + data + obs, default), where0
+    p, t = entry("04_bounds")
+    yield nb("04_bounds", page("04_bounds"), p, t, setup + tests + obs, det), where0
+    p, t = entry("05_isolation")
+    yield nb("05_isolation", page("05_isolation"), p, t, setup + tests + obs + default, iso), where0
+    case_files = []
+    for name, params, title, where in spec.get("06_fault_case", []):
+        params = _check_params(f"{where}: {name}", "06_fault_case", params)
+        merged = {**notebook_parameters("06_fault_case"), **_merge(prof, "06_fault_case", params)}
+        vs = merged["variants"] or variants
+        writes = [f"{A}/fdi/case_{merged['case']}.json"] + [f"{A}/fdi/case_{merged['case']}_{v}.npz" for v in vs]
+        case_files += writes
+        yield nb("06_fault_case", name, params, title, obs + default + det + iso, writes), where
+    if "07_fig2" in extra_pages:
+        yield nb("07_fig2", "07_fig2", {}, None, case_files + obs + det + iso + tests, []), where0
+    bank = []
+    if "08_bank" in spec:
+        p08, t08 = entry("08_bank")
+        m08 = {**notebook_parameters("08_bank"), **_merge(prof, "08_bank", p08)}
+        bvar = m08["variant"] or variants[-1]
+        for s in range(1, n_y + 1):
+            files = observer_files(A, f"bank/without_{s}")
+            bank += files
+            yield Job(name=f"train_{tag}_bank_{s}", kind="train_bank", chain=chain, artifacts=A,
+                      params={"variant": bvar, "sensor": s, **{k: m08[k] for k in BANK_KEYS}},
+                      reads=setup + train_val, writes=files), where0
+        yield nb("08_bank", page("08_bank"), p08, t08, setup + tests + obs + default + bank, []), where0
+    for name, params, title, where in spec.get("09_benchmark", []):
+        params = _check_params(f"{where}: {name}", "09_benchmark", params)
+        merged = {**notebook_parameters("09_benchmark"), **_merge(prof, "09_benchmark", params)}
+        label = merged["label"]
+        B = f"{A}/benchmark/{label}"
+        bp = {k: merged[k] for k in BENCH_KEYS}
+        models = obs + bank
+        yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
+                  params=bp, reads=setup + models, writes=[f"{B}/calibration.json"]), where
+        n_jobs = bench_chunks(merged, n_y)
+        chunks = []
+        for k in range(n_jobs):
+            files = [f"{B}/chunk_{k}_of_{n_jobs}.csv.gz", f"{B}/chunk_{k}_of_{n_jobs}.json"]
+            chunks += files
+            yield Job(name=f"bench_{tag}_{label}_chunk_{k}", kind="bench_chunk", chain=chain, artifacts=A,
+                      params={**bp, "job": k, "n_jobs": n_jobs}, reads=setup + models + [f"{B}/calibration.json"],
+                      writes=files), where
+        gathered = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
+        yield Job(name=f"bench_{tag}_{label}_gather", kind="bench_gather", chain=chain, artifacts=A,
+                  params={**bp, "n_jobs": n_jobs}, reads=[f"{B}/calibration.json"] + chunks,
+                  writes=gathered), where
+        yield nb("09_benchmark", name, params, title, setup + obs + bank + gathered, []), where
+
+
+#: Parameters of notebook 01 that decide setup.json, and of notebook 02 that decide the datasets
+#: (kkl_fdi.pipeline.SETUP_KEYS, DATA_KEYS).
+SETUP_KEYS = ("system_config", "form", "n_nodes", "measured", "random_seed", "lambda_range")
+DATA_KEYS = ("n_train", "n_val", "n_test", "seed_train", "seed_val", "seed_test", "t_end", "n_samples", "burn_in",
+             "sigma", "noise_seed")
+#: Parameters of notebook 03 that decide a trained observer (the training job gets these).
+TRAIN_KEYS = ("epochs", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v_geometry", "hidden", "layers",
+              "seed", "precision")
+#: Parameters of notebook 08 that decide one observer of the bank.
+BANK_KEYS = ("epochs", "max_samples", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v", "hidden",
+             "layers", "seed", "precision")
+#: Parameters of notebook 09 that decide the benchmark's records and decisions.
+BENCH_KEYS = ("label", "sigma", "n_seeds", "n_fault_free", "n_calib", "methods", "kinds", "magnitudes", "sensors",
+              "t_end", "onset_range", "window", "t_start", "cusum_drift", "multipliers", "seed", "chunk")
+
+
+def bench_chunks(params: dict, n_y: int) -> int:
+    """How many chunk jobs a benchmark run is split into: about RECORDS_PER_JOB records each, and never
+    more jobs than seeds (records are split by their seed index)."""
+    from kkl_fdi.benchmark import BenchmarkSpec
+    spec = BenchmarkSpec.from_parameters(params)
+    n = spec.n_records(n_y)
+    return max(1, min(math.ceil(n / RECORDS_PER_JOB), spec.n_seeds, spec.n_fault_free))
+
+
+def observer_files(A: str, variant: str) -> list:
+    return [f"{A}/observers/{variant}/{f}" for f in ("weights.pt", "config.json", "meta.json")]
+
+
+def default_file(A: str) -> str:
+    return f"{A}/observers/default.json"
+
+
+# ------------------------------------------------------------------------------------ code inputs
+SCRIPT_MODULES = {  # what each kind of script job imports (kkl_fdi modules), besides the runner
+    "setup": ["pipeline"],
+    "data": ["pipeline", "data"],
+    "train": ["pipeline", "training"],
+    "train_bank": ["pipeline", "bank", "training"],
+    "bench_calib": ["pipeline", "benchmark", "bank", "ukf"],
+    "bench_chunk": ["pipeline", "benchmark", "bank", "ukf"],
+    "bench_gather": ["benchmark"],
+}
+
+
+def package_files(job: Job) -> list:
+    """The package's source files a job depends on: the modules its notebook (or script) imports and,
+    transitively, the modules they import, plus the package data."""
+    if job.kind == "notebook":
+        roots = notebook_imports(job.notebook)
+    else:
+        roots = set(SCRIPT_MODULES[job.kind])
+    mods = closure(roots | {"__init__"})
+    files = sorted(str(_module_path(m).relative_to(ROOT)) for m in mods)
+    data = sorted(str(p.relative_to(ROOT)) for p in (PKG / "data").glob("*.json"))
+    return files + data
+
+
+_IMPORTS: dict = {}
+
+
+def _module_path(mod: str) -> Path:
+    """The source file of package module ``mod`` ("__init__" is the package itself)."""
+    p = PKG / (mod.replace(".", "/") + ".py")
+    return p if p.exists() else PKG / mod.replace(".", "/") / "__init__.py"
+
+
+def module_imports(mod: str) -> set:
+    """kkl_fdi modules imported anywhere in module ``mod`` (function-level imports included)."""
+    if mod not in _IMPORTS:
+        _IMPORTS[mod] = _imports_of(ast.parse(_module_path(mod).read_text()), mod)
+    return _IMPORTS[mod]
+
+
+def _imports_of(tree, mod: str = "") -> set:
+    """kkl_fdi modules named by the imports of ``tree``, the source of module ``mod`` ("" for a
+    notebook or script outside the package); relative imports are resolved against ``mod``."""
+    if mod and _module_path(mod).name == "__init__.py":
+        pkg = [] if mod == "__init__" else mod.split(".")
+    else:
+        pkg = mod.split(".")[:-1] if mod else []
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name == "kkl_fdi":
+                    out.add("__init__")
+                elif a.name.startswith("kkl_fdi."):
+                    out.add(a.name[len("kkl_fdi."):])
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg[: len(pkg) - (node.level - 1)]
+                parts = base + (node.module.split(".") if node.module else [])
+            elif node.module == "kkl_fdi" or (node.module or "").startswith("kkl_fdi."):
+                parts = node.module.split(".")[1:]
+            else:
+                continue
+            out.add(".".join(parts) if parts else "__init__")
+            for a in node.names:  # `from kkl_fdi import pipeline` imports a module
+                cand = ".".join(parts + [a.name])
+                if _module_path(cand).exists():
+                    out.add(cand)
+    return {m for m in out if _module_path(m).exists()}
+
+
+def closure(mods: set) -> set:
+    seen, todo = set(), list(mods)
+    while todo:
+        m = todo.pop()
+        if m in seen or not _module_path(m).exists():
+            continue
+        seen.add(m)
+        todo += list(module_imports(m))
+        parts = m.split(".")
+        for k in range(1, len(parts)):  # importing a.b runs a/__init__.py
+            todo.append(".".join(parts[:k]))
+    return seen
+
+
+def notebook_imports(stem: str) -> set:
+    """kkl_fdi modules imported by the code cells of a notebook (IPython magics skipped)."""
+    nb = json.loads((NB_DIR / f"{stem}.ipynb").read_text())
+    out = set()
+    for c in nb["cells"]:
+        if c["cell_type"] != "code":
+            continue
+        src = "\n".join(line for line in "".join(c["source"]).splitlines() if not line.lstrip().startswith(("%", "!")))
+        out |= _imports_of(ast.parse(src))
+    return out
+
+
+# ------------------------------------------------------------------------------------ render
+BOOK_FILES = ("_config.yml", "_toc.yml", "references.bib")
+
+
+def render_inputs(jobs: dict) -> list:
+    book = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "book").glob("*.md"))
+    pages = sorted(j.executed for j in jobs.values() if j.kind == "notebook")
+    return list(BOOK_FILES) + book + pages + ["workflow/scripts/render.py"]
+
+
+def pages(jobs: dict) -> set:
+    """The notebook pages the build executes, as _toc.yml names them."""
+    return {f"notebooks/{j.name}" for j in jobs.values() if j.kind == "notebook"}

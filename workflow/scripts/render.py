@@ -1,0 +1,107 @@
+"""The render job: stage the book's sources and the executed notebooks into _build/stage/, build the
+site with Jupyter Book (``-W -n --keep-going``, execution off) and publish it to _build/html/.
+
+Staging copies a file only when its content changed, so an unchanged page keeps its time stamp and
+Sphinx, which keeps its environment in _build/stage/_build/, reads again only the pages that changed:
+a prose edit rebuilds in a fraction of a fresh render. ``--fresh`` starts from an empty stage.
+"""
+from __future__ import annotations
+
+import argparse
+import filecmp
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+import jobs as J  # noqa: E402
+
+ROOT = J.ROOT
+BUILD = ROOT / J.BUILD
+MATHJAX = "mathjax@3.2.2"
+
+
+def sync_file(src: Path, dst: Path) -> bool:
+    """Copy ``src`` to ``dst`` unless they are already identical; True when copied."""
+    if dst.exists() and filecmp.cmp(src, dst, shallow=False):
+        return False
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name("." + dst.name + ".tmp")
+    shutil.copy2(src, tmp)
+    tmp.replace(dst)
+    return True
+
+
+def sync_tree(src: Path, dst: Path, keep=()) -> int:
+    """Make ``dst`` a copy of ``src`` (changed files copied, stale files removed, except under the
+    top-level names in ``keep``); returns the number of files copied."""
+    n = 0
+    want = set()
+    for p in src.rglob("*"):
+        if p.is_file():
+            rel = p.relative_to(src)
+            want.add(rel)
+            n += sync_file(p, dst / rel)
+    if dst.exists():
+        for p in sorted(dst.rglob("*"), reverse=True):
+            rel = p.relative_to(dst)
+            if rel.parts and rel.parts[0] in keep:
+                continue
+            if p.is_file() and rel not in want:
+                p.unlink()
+            elif p.is_dir() and not any(p.iterdir()):
+                p.rmdir()
+    return n
+
+
+def mathjax(static: Path) -> None:
+    """npm's MathJax 3 into the site's _static, so math typesets without network access."""
+    cache = BUILD / "npm"
+    src = cache / "node_modules" / "mathjax" / "es5"
+    if not (src / "tex-chtml.js").exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["npm", "install", "--no-audit", "--no-fund", "--prefix", str(cache), MATHJAX], check=True)
+    sync_tree(src, static / "mathjax")
+
+
+def stage(fresh: bool = False) -> Path:
+    st = BUILD / "stage"
+    if fresh:
+        shutil.rmtree(st, ignore_errors=True)
+    src = BUILD / "stage-src"           # what the stage must hold, assembled first
+    shutil.rmtree(src, ignore_errors=True)
+    (src / "notebooks").mkdir(parents=True)
+    for f in J.BOOK_FILES:
+        shutil.copy2(ROOT / f, src / f)
+    shutil.copytree(ROOT / "book", src / "book")
+    for page in sorted(j.executed for j in J.job_table().values() if j.kind == "notebook"):
+        shutil.copy2(ROOT / page, src / "notebooks" / Path(page).name)
+    copied = sync_tree(src, st, keep=("_build", "_static"))
+    shutil.rmtree(src)
+    mathjax(st / "_static")
+    print(f"[render] staged: {copied} file(s) changed", flush=True)
+    return st
+
+
+def render(st: Path) -> None:
+    jb = Path(sys.executable).with_name("jupyter-book")
+    subprocess.run([str(jb), "build", str(st), "-W", "-n", "--keep-going"], check=True)
+    n = sync_tree(st / "_build" / "html", BUILD / "html")
+    print(f"[render] site: {BUILD / 'html' / 'index.html'} ({n} file(s) updated)", flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fresh", action="store_true", help="render from an empty stage (no Sphinx cache)")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    render(stage(a.fresh))
+    print(f"[render] {time.perf_counter() - t0:.0f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
