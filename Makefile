@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: book book-dry test env clean site-check
+.PHONY: book book-dry test lint env clean site-check
 
 env: $(STAMP)
 
@@ -27,6 +27,10 @@ book-dry: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# ruff over the code and the notebooks, and nbstripout --verify (committed notebooks carry no outputs)
+lint: $(STAMP)
+	$(PY) tools/lint.py
 
 # The built site in headless Chromium (Debian's package; installed here when missing and root).
 site-check: $(STAMP)

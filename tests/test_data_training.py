@@ -216,6 +216,7 @@ def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(s
 
 def test_saved_files_get_the_usual_permissions(tmp_path):
     import os
+
     from kkl_fdi.artifacts import atomic_write_json
     atomic_write_json(tmp_path / "x.json", {"a": 1})
     umask = os.umask(0)

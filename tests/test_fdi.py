@@ -52,7 +52,8 @@ def test_faults_compose_and_validate():
     y, *_ = apply(t, y0, [Fault("failure", 4, onset=10.0)])
     assert np.all(y[t >= 10, 3] == 0) and np.all(y[:, 2] == 1)
     for kw, name in ((dict(kind="spike", sensor=1), "kind"), (dict(kind="bias", sensor=0), "sensor"),
-                     (dict(kind="sigmoid", sensor=1, rate=0), "rate"), (dict(kind="bias", sensor=1, onset=-1), "onset")):
+                     (dict(kind="sigmoid", sensor=1, rate=0), "rate"),
+                     (dict(kind="bias", sensor=1, onset=-1), "onset")):
         with pytest.raises(ValueError, match=name):
             Fault(**kw)
     with pytest.raises(ValueError, match="sensor"):
@@ -167,4 +168,5 @@ def test_cli_model_without_thresholds(model, tmp_path, capsys):
     assert "thresholds" in capsys.readouterr().err
     assert not (tmp_path / "o.csv").exists()
     assert main(["simulate", "--case", "z", "-o", str(tmp_path / "x.csv"), "--model", str(path)]) == 2
-    assert main(["simulate", "--fault", "kind=bias,sensor=one", "-o", str(tmp_path / "x.csv"), "--model", str(path)]) == 2
+    bad_fault = ["simulate", "--fault", "kind=bias,sensor=one", "-o", str(tmp_path / "x.csv"), "--model", str(path)]
+    assert main(bad_fault) == 2

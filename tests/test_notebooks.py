@@ -9,6 +9,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_select_cells_keeps_the_cells_of_one_kind(tmp_path):
     """The kind tags: a phase chain drops the general-system cells and vice versa; untagged cells stay."""
     import nbformat
+
     from kkl_fdi.book import KIND_TAGS, select_cells
     src = ROOT / "notebooks" / "03_observer.ipynb"
     cells = nbformat.read(str(src), as_version=4).cells

@@ -91,6 +91,7 @@ def test_tiny_build_makes_every_page_and_artefact(repo):
     for page in J.pages(table):
         assert (repo / "_build/html" / f"{page}.html").exists(), page
     import pandas as pd
+
     from kkl_fdi.benchmark import METHODS
     dec = pd.read_csv(repo / J.ART / "benchmark" / "sigma_0.02_decisions.csv.gz")
     assert set(dec["method"]) == set(METHODS)                     # every method ran, on the same records

@@ -44,7 +44,8 @@ def stale_lock() -> bool:
     for p in psutil.process_iter(["pid", "cmdline", "cwd"]):
         try:
             cmd = " ".join(p.info["cmdline"] or [])
-            if p.info["pid"] != me and "snakemake" in cmd and "workflow/Snakefile" in cmd and p.info["cwd"] == str(ROOT):
+            ours = "snakemake" in cmd and "workflow/Snakefile" in cmd and p.info["cwd"] == str(ROOT)
+            if p.info["pid"] != me and ours:
                 return False
         except (psutil.Error, TypeError):
             continue

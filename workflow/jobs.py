@@ -52,7 +52,8 @@ class RunFileError(ValueError):
 @dataclass
 class Job:
     name: str                       # unique; a notebook job's name is its page name
-    kind: str                       # notebook | setup | data | train | train_bank | bench_calib | bench_chunk | bench_gather
+    kind: str                       # notebook | setup | data | train | train_bank | bench_calib | bench_chunk
+    #                                 | bench_gather
     chain: str                      # "main" or the name of a further system
     artifacts: str                  # the chain's artefact folder, relative to the repository
     params: dict                    # papermill parameters (notebook) or the job's own arguments
@@ -63,6 +64,7 @@ class Job:
     chain_title: str | None = None  # prefix of every page of a further system
     kind_cells: str = "phase"       # which tagged cells a notebook keeps (kkl_fdi.book.select_cells)
     threads: int = 1
+    records: int = 0                # benchmark records the job simulates (for its cost estimate only)
 
     @property
     def executed(self) -> str | None:
@@ -89,7 +91,7 @@ class Job:
 
     def spec(self) -> str:
         """Everything that decides this job's results besides its input files (the rerun key)."""
-        return json.dumps({"kind": self.kind, "params": self.params, "title": self.title,
+        return json.dumps({"kind": self.kind, "params": self.params, "title": self.title,  # not `records`
                            "chain_title": self.chain_title, "kind_cells": self.kind_cells,
                            "threads": self.threads}, sort_keys=True, default=str)
 
@@ -99,7 +101,7 @@ class Job:
         return base64.b64encode(json.dumps(asdict(self), sort_keys=True).encode()).decode()
 
     @classmethod
-    def decode(cls, text: str) -> "Job":
+    def decode(cls, text: str) -> Job:
         import base64
         return cls(**json.loads(base64.b64decode(text)))
 
@@ -308,15 +310,18 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         bp = {k: merged[k] for k in BENCH_KEYS}
         models = obs + bank
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
-                  params=bp, reads=setup + models, writes=[f"{B}/calibration.json"]), where
+                  params=bp, reads=setup + models, writes=[f"{B}/calibration.json"],
+                  records=int(merged["n_calib"])), where
         n_jobs = bench_chunks(merged, n_y)
+        from kkl_fdi.benchmark import BenchmarkSpec
+        n_rec = BenchmarkSpec.from_parameters(merged).n_records(n_y)
         chunks = []
         for k in range(n_jobs):
             files = [f"{B}/chunk_{k}_of_{n_jobs}.csv.gz", f"{B}/chunk_{k}_of_{n_jobs}.json"]
             chunks += files
             yield Job(name=f"bench_{tag}_{label}_chunk_{k}", kind="bench_chunk", chain=chain, artifacts=A,
                       params={**bp, "job": k, "n_jobs": n_jobs}, reads=setup + models + [f"{B}/calibration.json"],
-                      writes=files), where
+                      writes=files, records=n_rec // n_jobs), where
         gathered = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
         yield Job(name=f"bench_{tag}_{label}_gather", kind="bench_gather", chain=chain, artifacts=A,
                   params={**bp, "n_jobs": n_jobs}, reads=[f"{B}/calibration.json"] + chunks,
@@ -355,6 +360,47 @@ def observer_files(A: str, variant: str) -> list:
 
 def default_file(A: str) -> str:
     return f"{A}/observers/default.json"
+
+
+# ------------------------------------------------------------------------------------ scheduling
+#: Rough costs in seconds on one core at paper scale, to order ready jobs (Snakemake's `priority`):
+#: a job that many expensive jobs wait for starts first. Only the order depends on them, never a result.
+NOTEBOOK_SECONDS = {"04_bounds": 60, "05_isolation": 60, "03_observer": 40, "08_bank": 40, "09_benchmark": 30}
+
+
+def estimate_seconds(job: Job) -> float:
+    p = job.params
+    if job.kind == "notebook":
+        return NOTEBOOK_SECONDS.get(job.notebook, 15)
+    if job.kind == "setup":
+        return 2
+    if job.kind == "data":
+        return 2 + 0.05 * (p["n_train"] + p["n_val"] + 2 * p["n_test"]) * p["n_samples"] / 4000
+    if job.kind == "train":
+        return 5 + 0.08 * p["epochs"] * 50 * p["hidden"] / 250
+    if job.kind == "train_bank":
+        return 5 + 0.015 * p["epochs"] * p["max_samples"] / 1000 * p["hidden"] / 250
+    if job.kind in ("bench_calib", "bench_chunk"):
+        return 3 + 0.13 * job.records
+    return 3
+
+
+def priorities(jobs: dict) -> dict:
+    """{name: int}: the estimated seconds from a job's start to the end of the longest chain of jobs that
+    waits for it (its bottom level), so the scheduler starts the critical path first."""
+    maker = {f: j.name for j in jobs.values() for f in j.outputs}
+    after: dict = {n: set() for n in jobs}
+    for j in jobs.values():
+        for f in j.reads:
+            if f in maker:
+                after[maker[f]].add(j.name)
+    level: dict = {}
+
+    def bottom(n):
+        if n not in level:
+            level[n] = estimate_seconds(jobs[n]) + max((bottom(m) for m in after[n]), default=0.0)
+        return level[n]
+    return {n: int(round(bottom(n))) for n in jobs}
 
 
 # ------------------------------------------------------------------------------------ code inputs

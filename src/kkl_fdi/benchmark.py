@@ -93,7 +93,7 @@ class BenchmarkSpec:
     seed: int = 0
     chunk: int = 200                    # records evaluated at once (memory)
 
-    def validate(self, n_y: int) -> "BenchmarkSpec":
+    def validate(self, n_y: int) -> BenchmarkSpec:
         """Raise ``ValueError`` naming the first invalid parameter."""
         for k in self.kinds:
             if k not in KINDS:
@@ -143,7 +143,7 @@ class BenchmarkSpec:
         return asdict(self)
 
     @classmethod
-    def from_parameters(cls, params: dict, models: dict | None = None) -> "BenchmarkSpec":
+    def from_parameters(cls, params: dict, models: dict | None = None) -> BenchmarkSpec:
         """The spec of notebook 9's parameters (``None`` keeps a field's default; ``methods=None``
         takes every method that ``models`` can run, see :func:`available_methods`)."""
         kw = {k: params[k] for k in ("sigma", "n_seeds", "n_fault_free", "n_calib", "t_end", "window",
@@ -320,7 +320,7 @@ def _first_cross(cm: np.ndarray, m: float):
     return np.where(hit[:, -1], first, -1)
 
 
-def evaluate_method(D: np.ndarray, I: np.ndarray, hD: np.ndarray, hI: np.ndarray, t: np.ndarray,
+def evaluate_method(D: np.ndarray, Iso: np.ndarray, hD: np.ndarray, hI: np.ndarray, t: np.ndarray,
                     rows: pd.DataFrame, spec: BenchmarkSpec) -> pd.DataFrame:
     """Decisions of one method on records (B, T, n_y) at every multiplier; one row per (run, multiplier).
 
@@ -329,7 +329,7 @@ def evaluate_method(D: np.ndarray, I: np.ndarray, hD: np.ndarray, hI: np.ndarray
     ``iso_delay``. Fault-free runs: ``fa`` (any alarm after t_start) and ``episodes`` (at each m).
     """
     ND = (D / hD).max(-1)
-    NI_all = I / hI
+    NI_all = Iso / hI
     NI = NI_all.max(-1)
     argI = NI_all.argmax(-1)
     live = t >= spec.t_start - 1e-12
@@ -472,8 +472,8 @@ def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dic
         t0 = time.perf_counter()
         for m in spec.methods:
             D = _stat(src, cal[m], "D", spec, start)
-            I = D if cal[m]["I"]["source"] == cal[m]["D"]["source"] else _stat(src, cal[m], "I", spec, start)
-            dec = evaluate_method(D, I, cal[m]["D"]["h"], cal[m]["I"]["h"], t, part, spec)
+            Iso = D if cal[m]["I"]["source"] == cal[m]["D"]["source"] else _stat(src, cal[m], "I", spec, start)
+            dec = evaluate_method(D, Iso, cal[m]["D"]["h"], cal[m]["I"]["h"], t, part, spec)
             dec.insert(0, "method", m)
             decisions.append(dec)
         timing["decide"] += time.perf_counter() - t0
@@ -668,6 +668,7 @@ def load_calibration(path, spec: BenchmarkSpec | None = None) -> dict:
     """The saved calibration; refused when ``spec`` differs from the one it was made for."""
     import json
     from pathlib import Path
+
     from .artifacts import require
     d = json.loads(require(Path(path), "benchmark calibration").read_text())
     _check_spec(d["spec"], spec, path)
@@ -726,6 +727,7 @@ def load_results(directory, label: str, spec: BenchmarkSpec | None = None) -> di
     """The saved result of :func:`save_results` (refused when ``spec`` differs from the saved one)."""
     import json
     from pathlib import Path
+
     from .artifacts import require
     directory = Path(directory)
     meta = json.loads(require(directory / f"{label}.json", "benchmark").read_text())

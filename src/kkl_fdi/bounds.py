@@ -79,8 +79,8 @@ def tau(v_bar, l_hi, eps_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, printed: 
 def approximation_errors(obs, ds) -> dict:
     """ε̂ = max‖z − T_θ(x)‖, ε̂* = max‖x − T*_η(z)‖ over the post-burn-in test pairs.
 
-    For ε̂* the unmeasured phases of an oscillator network are compared on the circle (wrapped), the measured ones as they
-    are; ``eps_star_y`` is the same maximum over the measured coordinates only (what a residual sees).
+    For ε̂* the unmeasured phases of an oscillator network are compared on the circle (wrapped), the measured
+    ones as they are; ``eps_star_y`` is the same maximum over the measured coordinates only (what a residual sees).
     """
     x, z = ds.pairs()
     zt = obs.t_map(x)

@@ -36,7 +36,7 @@ def _model_dir(arg) -> Path:
     try:
         return pipeline.observer_dir(pipeline.default_variant())
     except FileNotFoundError as e:
-        raise CLIError(f"--model: no default observer; build the book first (make book): {e}")
+        raise CLIError(f"--model: no default observer; build the book first (make book): {e}") from None
 
 
 def _load(model_dir: Path):
@@ -44,7 +44,7 @@ def _load(model_dir: Path):
     try:
         return KKLObserver.load(model_dir)
     except (FileNotFoundError, ValueError, KeyError) as e:
-        raise CLIError(f"--model: cannot load the observer in {model_dir}: {e}")
+        raise CLIError(f"--model: cannot load the observer in {model_dir}: {e}") from None
 
 
 def read_record(path: Path, n_y: int, dt_model: float | None, rtol: float = 1e-3):
@@ -76,7 +76,7 @@ def read_record(path: Path, n_y: int, dt_model: float | None, rtol: float = 1e-3
             try:
                 vals.append(float(c))
             except ValueError:
-                raise CLIError(f"INPUT: {p} line {ln}, column {name}: {c.strip()!r} is not a number")
+                raise CLIError(f"INPUT: {p} line {ln}, column {name}: {c.strip()!r} is not a number") from None
         data.append(vals)
     if len(data) < 2:
         raise CLIError(f"INPUT: {p} needs at least 2 samples, got {len(data)}")
@@ -120,7 +120,7 @@ def cmd_detect(a) -> int:
     try:
         det = Detector.from_thresholds(obs, model, a.detection, a.isolation)
     except (ValueError, FileNotFoundError) as e:
-        raise CLIError(str(e))
+        raise CLIError(str(e)) from None
     t, y = read_record(a.input, obs.system.n_y, obs.meta.get("dt"))
     res = det.run(t, y)
     n = obs.system.n_y
@@ -145,12 +145,12 @@ def _parse_fault(text: str) -> dict:
             try:
                 out[k] = int(v)
             except ValueError:
-                raise CLIError(f"--fault: {k} must be an integer, got {v!r}")
+                raise CLIError(f"--fault: {k} must be an integer, got {v!r}") from None
         elif k in ("onset", "magnitude", "rate", "frequency"):
             try:
                 out[k] = float(v)
             except ValueError:
-                raise CLIError(f"--fault: {k} must be a number, got {v!r}")
+                raise CLIError(f"--fault: {k} must be a number, got {v!r}") from None
         else:
             raise CLIError(f"--fault: unknown key {k!r} (kind, sensor, onset, magnitude, rate, frequency, seed)")
     return out
@@ -170,7 +170,7 @@ def cmd_simulate(a) -> int:
     try:
         faults = make_faults(spec)
     except (TypeError, ValueError) as e:
-        raise CLIError(f"--fault: {e}")
+        raise CLIError(f"--fault: {e}") from None
     if a.sigma < 0:
         raise CLIError(f"--sigma: must be ≥ 0, got {a.sigma}")
     obs = _load(_model_dir(a.model))
@@ -178,7 +178,7 @@ def cmd_simulate(a) -> int:
         sim = simulate_case(obs.system, obs.design, faults, sigma=a.sigma, seed=a.seed, t_end=a.t_end,
                             dt=obs.meta.get("dt"))
     except ValueError as e:
-        raise CLIError(str(e))
+        raise CLIError(str(e)) from None
     n = obs.system.n_y
     _atomic_csv(a.output, ["t"] + [f"y{i}" for i in range(1, n + 1)], np.column_stack([sim["t"], sim["y"]]),
                 "%.12g")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifacts import atomic_save_npz, atomic_write_json, config_hash, check_config, require
+from .artifacts import atomic_save_npz, atomic_write_json, check_config, config_hash, require
 from .design import ObserverDesign
 from .simulate import rk4, time_grid
 from .systems import make_system
@@ -25,7 +25,7 @@ from .utils import check_nonneg
 
 def lhs(n: int, box, dim: int, seed: int) -> np.ndarray:
     """``n`` Latin-hypercube points in box^dim (scipy.stats.qmc, seeded)."""
-    from scipy.stats import qmc   # here, not at the top: importing scipy.stats costs most of a second
+    from scipy.stats import qmc  # here, not at the top: importing scipy.stats costs most of a second
     if int(n) < 1:
         raise ValueError(f"n_traj: need at least 1 initial condition, got {n}")
     lo, hi = float(box[0]), float(box[1])
@@ -68,7 +68,7 @@ class Dataset:
         return path.with_suffix(".npz")
 
     @classmethod
-    def load(cls, path, expect: dict | None = None) -> "Dataset":
+    def load(cls, path, expect: dict | None = None) -> Dataset:
         path = Path(path)
         require(path.with_suffix(".npz"), "dataset")
         require(path.with_suffix(".json"), "dataset")

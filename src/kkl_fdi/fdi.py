@@ -66,15 +66,17 @@ class Detector:
 
     @classmethod
     def from_thresholds(cls, obs, directory, detection: str = "tau_empirical", isolation: str = "r_delta",
-                        t_start: float | None = None) -> "Detector":
+                        t_start: float | None = None) -> Detector:
         """Build from ``thresholds.json``: ``detection`` names the τ key ('tau', 'tau_printed',
         'tau_empirical'), ``isolation`` the r_Δ key ('r_delta' = the default rule, 'r_delta_paper', …)."""
         det = load_thresholds(directory, "detection")
         iso = load_thresholds(directory, "isolation")
         if detection not in det:
-            raise ValueError(f"detection: unknown threshold {detection!r}; have {sorted(k for k in det if k.startswith('tau'))}")
+            have = sorted(k for k in det if k.startswith("tau"))
+            raise ValueError(f"detection: unknown threshold {detection!r}; have {have}")
         if isolation not in iso:
-            raise ValueError(f"isolation: unknown threshold {isolation!r}; have {sorted(k for k in iso if k.startswith('r_delta'))}")
+            have = sorted(k for k in iso if k.startswith("r_delta"))
+            raise ValueError(f"isolation: unknown threshold {isolation!r}; have {have}")
         ts = iso.get("t_c", 1.0) if t_start is None else t_start
         return cls(obs, det[detection], iso[isolation], ts)
 
@@ -95,7 +97,7 @@ class Detector:
                          _first(t, det), times)
 
     # ------------------------------------------------------------------ online
-    def online(self, dt: float, nan_policy: str = "hold") -> "OnlineDetector":
+    def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:
         return OnlineDetector(self, dt, nan_policy)
 
 

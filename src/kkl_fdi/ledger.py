@@ -2,7 +2,8 @@
 
 Verdict rules (all computed, none typed): a case claim is *reproduced* when the faulty sensor's own
 residual crosses its threshold, is isolated, and no healthy sensor is isolated (with "at onset" meaning
-within 0.1 s, the default of :func:`kkl_fdi.fdi.score_case`); r_Δ is reproduced within ±20 % of 4.74; robustness needs ≤ 1 % of fault-free
+within 0.1 s, the default of :func:`kkl_fdi.fdi.score_case`); r_Δ is reproduced within ±20 % of 4.74;
+robustness needs ≤ 1 % of fault-free
 noisy runs with a false alarm at the paper's τ_i and r_Δ; stable estimation needs a median wrapped error
 below 0.1 rad and a 95th percentile below 0.5 rad on the noisy test set.
 """
@@ -31,8 +32,9 @@ def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74
     b1, b5 = S["b"]["sensors"]["1"], S["b"]["sensors"]["5"]
     ok = all(s["detected_at_onset"] and s["isolated_at_onset"] for s in (b1, b5))
     rows.append(("(b) sensors 1 and 5 are each detected and isolated at onset",
-                 f"sensor 1: over τ after {fmt(b1['detection_delay'])}, isolated after {fmt(b1['isolation_delay'])}; "
-                 f"sensor 5: over τ after {fmt(b5['detection_delay'])}, isolated after {fmt(b5['isolation_delay'])}", ok))
+                 f"sensor 1: over τ after {fmt(b1['detection_delay'])}, isolated after "
+                 f"{fmt(b1['isolation_delay'])}; sensor 5: over τ after {fmt(b5['detection_delay'])}, isolated after "
+                 f"{fmt(b5['isolation_delay'])}", ok))
     c2 = S["c"]["sensors"]["2"]
     ok = S["c"]["detected"] and c2["isolation_delay"] is None and not S["c"]["isolated_healthy"]
     rows.append(("(c) the smooth fault is detected but not isolated",
@@ -56,8 +58,8 @@ def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74
                  f"paper's r_Δ: {100 * fa_i['paper']:.1f} % (noise-calibrated r_Δ: {100 * fa_i['noisy']:.1f} %)", ok))
     ok = fa_d["tau_printed"] <= 0.01 and S["b"]["sensors"]["1"]["detected_at_onset"]
     rows.append(("τ_i from eq. (taui) detects faults (\"computed using tight inequalities\")",
-                 f"τ_i as printed = {max(det['tau_printed']):.3g} rad, corrected = {max(det['tau']):.3g} rad, vs largest "
-                 f"fault-free residual ≈ {max(det['tau_empirical']):.3g} rad (empirical τ)", ok))
+                 f"τ_i as printed = {max(det['tau_printed']):.3g} rad, corrected = {max(det['tau']):.3g} rad, "
+                 f"vs largest fault-free residual ≈ {max(det['tau_empirical']):.3g} rad (empirical τ)", ok))
     e = estimation_errors(pipeline.load_observer(v, artifacts), pipeline.load_dataset("test_noisy", artifacts))
     ok = e["median"] < 0.1 and e["p95"] < 0.5
     rows.append(("estimation stays stable under noise (Fig. 1)",

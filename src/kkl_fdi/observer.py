@@ -99,7 +99,7 @@ class KKLObserver:
         return Estimate(t=np.asarray(t, dtype=np.float64), z=z, x_hat=x_hat, y_hat=self.system.h(x_hat))
 
     # --------------------------------------------------------------------------- online
-    def online(self, dt: float, z0="steady", nan_policy: str = "hold") -> "OnlineObserver":
+    def online(self, dt: float, z0="steady", nan_policy: str = "hold") -> OnlineObserver:
         """A step-by-step observer for samples spaced by ``dt``."""
         return OnlineObserver(self, dt, z0=z0, nan_policy=nan_policy)
 
@@ -124,7 +124,7 @@ class KKLObserver:
         return directory
 
     @classmethod
-    def load(cls, directory, expect: dict | None = None, device=None) -> "KKLObserver":
+    def load(cls, directory, expect: dict | None = None, device=None) -> KKLObserver:
         """Load an observer; ``expect`` (a partial configuration) must match, else ``ValueError``. The
         weights must be the ones ``config.json`` records, else ``ValueError``."""
         directory = Path(directory)

@@ -18,7 +18,6 @@ from tqdm.auto import tqdm
 from .models import build_maps, fit_stats
 from .utils import default_device, seed_everything
 
-
 PRECISIONS = ("fp32", "bf16")
 
 
@@ -46,7 +45,8 @@ def pde_residual_jacobian(T, f, A_diag, B_h, x):
 
 
 def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, batch_size: int = 1024,
-          lr: float = 1e-3, lambda_pde: float = 0.1, pde_batch: int = 256, noise_v: float = 0.0, hidden: int = 250, layers: int = 3, seed: int = 0,
+          lr: float = 1e-3, lambda_pde: float = 0.1, pde_batch: int = 256, noise_v: float = 0.0,
+          hidden: int = 250, layers: int = 3, seed: int = 0,
           val_dataset=None, device=None, progress: bool = True, max_samples: int | None = None,
           precision: str = "fp32"):
     """Train T_θ and T*_η jointly on the post-burn-in (x, z) pairs of ``dataset``.

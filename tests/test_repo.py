@@ -1,0 +1,51 @@
+"""The conventions of the repository: its citation file, and the lint and strip checks of CI."""
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_citation_file_is_cff_with_the_paper_as_reference():
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
+    for key in ("cff-version", "message", "title", "authors"):
+        assert cff.get(key), key
+    assert cff["cff-version"] == "1.2.0" and cff["license"] == "BSD-3-Clause"
+    paper = cff["references"][0]
+    assert paper["title"].startswith("Sensor Fault Detection and Isolation in Autonomous Nonlinear Systems")
+    assert [a["family-names"] for a in paper["authors"]] == ["Cao", "Niazi", "Barreau", "Johansson"]
+    assert (ROOT / "LICENSE").read_text().startswith("BSD 3-Clause License")
+
+
+def _copy(dst: Path) -> Path:
+    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"], cwd=ROOT,
+                           capture_output=True, check=True).stdout.decode().split("\0")
+    for rel in filter(None, files):
+        if (ROOT / rel).is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, dst / rel)
+    return dst
+
+
+def test_lint_passes_here_and_fails_on_a_notebook_with_outputs(tmp_path):
+    repo = _copy(tmp_path / "repo")
+    lint = [sys.executable, str(repo / "tools" / "lint.py")]
+    ok = subprocess.run(lint, capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    nb_path = repo / "notebooks" / "06_fault_case.ipynb"
+    nb = json.loads(nb_path.read_text())
+    cell = next(c for c in nb["cells"] if c["cell_type"] == "code")
+    cell["outputs"] = [{"output_type": "stream", "name": "stdout", "text": ["a result\n"]}]
+    cell["execution_count"] = 1
+    nb_path.write_text(json.dumps(nb, indent=1))
+    bad = subprocess.run(lint, capture_output=True, text=True)
+    assert bad.returncode == 1
+    assert "notebooks must be committed without outputs" in bad.stderr
+    # and a lint error in the code fails it too
+    shutil.copy2(ROOT / "notebooks" / "06_fault_case.ipynb", nb_path)
+    (repo / "src" / "kkl_fdi" / "faults.py").write_text((ROOT / "src/kkl_fdi/faults.py").read_text() + "\nimport os\n")
+    assert subprocess.run(lint, capture_output=True, text=True).returncode == 1
