@@ -222,3 +222,32 @@ def test_saved_files_get_the_usual_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_hand_runs_never_write_the_books_artefacts(tmp_path, monkeypatch):
+    """Outside the build, a write into the book's folder is refused, and a run gets a folder of its own
+    that reads the book's files through links (a write there replaces the link, not the book's file)."""
+    import os
+
+    from kkl_fdi import artifacts
+    from kkl_fdi.artifacts import BookArtifactError, atomic_write_json
+    book = tmp_path / "repo" / "_build" / "artifacts"
+    (book / "observers").mkdir(parents=True)
+    (book / "observers" / "default.json").write_text('{"variant": "geometry"}')
+    monkeypatch.setattr(artifacts, "book_dir", lambda: book)
+    monkeypatch.delenv("KKL_FDI_ARTIFACTS")
+    with pytest.raises(BookArtifactError, match="belong to its build"):
+        atomic_write_json(book / "observers" / "default.json", {"variant": "paper"})
+    with pytest.raises(BookArtifactError, match="^artifacts:"):
+        pipeline.workspace(book, "x")
+    ws = pipeline.workspace(None, "06_fault_case", quiet=True)
+    assert ws.parent == book.parent / "runs" and ws.name.startswith("06_fault_case-")
+    assert pipeline.default_variant(ws) == "geometry"                     # reads the book's file
+    assert os.path.samefile(ws / "observers" / "default.json", book / "observers" / "default.json")
+    atomic_write_json(ws / "observers" / "default.json", {"variant": "paper"})
+    assert pipeline.default_variant(ws) == "paper"
+    assert json.loads((book / "observers" / "default.json").read_text()) == {"variant": "geometry"}
+    mine = pipeline.workspace(tmp_path / "mine", "03", quiet=True)       # a named folder, filled the same way
+    assert (mine / "observers" / "default.json").exists()
+    monkeypatch.setenv("KKL_FDI_BUILD", "1")                             # the build writes its own folder
+    atomic_write_json(book / "observers" / "default.json", {"variant": "paper"})

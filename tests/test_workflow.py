@@ -172,38 +172,83 @@ def test_run_file_errors_stop_the_build_before_any_job(repo):
         runs.write_text(old)
 
 
-def test_killed_build_resumes_without_redoing_finished_jobs(repo, tmp_path):
-    """Kill a build in the middle (SIGKILL, the worst case), then build again: the jobs that the engine
-    had recorded as finished are not redone, the others are, and no artefact is left half-written."""
-    cases = [f"06_case_{c}" for c in "abcde"]
-    t0 = time.time()
-    out = tmp_path / "build.log"
-    cmd = [sys.executable, "tools/build_book.py", "--profile", PROFILE, "--cores", "2", "--", "--forcerun", *cases]
-    with open(out, "w") as fh:
-        proc = subprocess.Popen(cmd, cwd=repo, env=env_for(repo), stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+def tree_hashes(root: Path) -> dict:
+    import hashlib
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
 
-    def finished():
-        return set(re.findall(r"Finished jobid: \d+ \(Rule: (06_case_\w)\)", out.read_text())) & set(cases)
-    deadline = time.time() + 300
-    while len(finished()) < 2 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.1)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    done = finished()
-    assert 2 <= len(done) < len(cases), (done, out.read_text()[-3000:])
-    rec = repo / J.TIMINGS
-    stamps = {c: (rec / f"{c}.json").stat().st_mtime_ns for c in done}
-    # nothing half-written: every artefact that exists parses, and no temporary file is left
-    for f in (repo / J.ART / "fdi").glob("*"):
-        assert not f.name.startswith("."), f"temporary file left: {f}"
-        json.loads(f.read_text()) if f.suffix == ".json" else np.load(f)
-    started = set(re.findall(r"\[book\] start (06_case_\w)", out.read_text()))
-    p = build(repo)
-    assert "releasing the lock of a build that was killed" in p.stdout
-    assert {c: (rec / f"{c}.json").stat().st_mtime_ns for c in done} == stamps   # finished: not redone
-    for c in started - done:                                                    # killed mid-way: redone
-        assert (rec / f"{c}.json").stat().st_mtime > t0, c
+
+def papermill(repo: Path, nb: str, out: Path, **params):
+    import papermill as pm
+    env = env_for(repo)
+    old = dict(os.environ)
+    os.environ.clear()
+    os.environ.update(env)
+    try:   # the kernel inherits this environment: the copy's package, no build marker
+        pm.execute_notebook(str(repo / "notebooks" / f"{nb}.ipynb"), str(out), parameters=params, cwd=str(out.parent),
+                            kernel_name="python3", progress_bar=False)
+    finally:
+        os.environ.clear()
+        os.environ.update(old)
+    return json.loads(out.read_text())
+
+
+def printed(nb: dict) -> str:
+    return "".join("".join(o.get("text", "")) for c in nb["cells"] for o in c.get("outputs", []))
+
+
+def test_readme_rerun_example_leaves_the_books_artefacts_untouched(repo, tmp_path):
+    book = repo / J.ART
+    before = tree_hashes(book)
+    nb = papermill(repo, "06_fault_case", tmp_path / "c.ipynb", case="e", sigma=0.05, seed=3)
+    assert tree_hashes(book) == before
+    m = re.search(r"This run writes its artefacts to (\S+)", printed(nb))
+    assert m, "the run names its folder at the top"
+    run = Path(m.group(1))
+    assert run.parent == repo / "_build" / "runs" and run.name.startswith("06_fault_case-")
+    assert json.loads((run / "fdi" / "case_e.json").read_text())["sigma"] == 0.05
+
+
+def test_rerun_chain_in_its_own_folder_is_consistent(repo, tmp_path):
+    prof = yaml.safe_load((repo / PROFILE).read_text())
+    book = repo / J.ART
+    before = tree_hashes(book)
+    d = tmp_path / "rerun"
+    papermill(repo, "03_observer", tmp_path / "03.ipynb", **{**prof["03_observer"], "epochs": 2, "artifacts": str(d)})
+    papermill(repo, "04_bounds", tmp_path / "04.ipynb", **{**prof["04_bounds"], "artifacts": str(d)})
+    papermill(repo, "05_isolation", tmp_path / "05.ipynb", **{**prof["05_isolation"], "artifacts": str(d)})
+    papermill(repo, "06_fault_case", tmp_path / "06.ipynb", **{**prof["06_fault_case"], "case": "a",
+                                                               "artifacts": str(d)})
+    assert tree_hashes(book) == before
+    from kkl_fdi.observer import KKLObserver
+    mine = KKLObserver.load(d / "observers" / "geometry")
+    assert mine.meta["training"]["epochs"] == 2
+    assert mine.weights_sha256 != KKLObserver.load(book / "observers" / "geometry").weights_sha256
+    th = json.loads((d / "observers" / "geometry" / "thresholds_detection.json").read_text())
+    assert th["config"]["observer"]["weights_sha256"] == mine.weights_sha256
+    case = json.loads((d / "fdi" / "case_a.json").read_text())
+    assert case["observers"]["geometry"] == mine.weights_sha256
+    # the Fig. 2 page refuses to mix: cases b–e in that folder are still the book's, made with other weights
+    import papermill as pm
+    with pytest.raises(pm.PapermillExecutionError, match="computed with other"):
+        papermill(repo, "07_fig2", tmp_path / "07.ipynb", artifacts=str(d))
+
+
+def test_an_artefact_edited_by_hand_is_rebuilt_with_its_readers(repo):
+    f = repo / J.ART / "observers" / "geometry" / "thresholds_detection.json"
+    old, st = f.read_bytes(), f.stat()
+    d = json.loads(old)
+    d["values"]["tau_empirical"] = [10 * v for v in d["values"]["tau_empirical"]]
+    f.write_text(json.dumps(d))
+    try:
+        p = build(repo, dry=True)
+        assert f"{J.ART}/observers/geometry/thresholds_detection.json was changed outside the build" in p.stdout
+        jobs = would_run(repo)
+        assert {"04_bounds", "06_case_a", "07_fig2", "render"} <= jobs
+        assert not {j for j in jobs if j.startswith(("train_", "bench_"))}
+    finally:
+        f.write_bytes(old)
+        os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert would_run(repo) == set()
 
 
@@ -239,3 +284,43 @@ def test_benchmark_chunks_split_records_by_seed():
     assert sorted(j.params["job"] for j in chunks) == list(range(len(chunks)))
     gather = table["bench_main_sigma_0.02_gather"]
     assert all(f in gather.inputs for j in chunks for f in j.writes)
+
+
+def test_killed_build_resumes_without_redoing_finished_jobs(repo, tmp_path):
+    """Kill a build in the middle (SIGKILL, the worst case), then build again: the jobs that the engine
+    had recorded as finished are not redone, the others are, and no artefact is left half-written.
+    (Last in this file: it leaves the pages that read the cases to be rebuilt.)"""
+    cases = [f"06_case_{c}" for c in "abc"]
+    t0 = time.time()
+    out = tmp_path / "build.log"
+    # the three cases only (not the pages that read them), forced to run again, then killed
+    cmd = [sys.executable, "tools/build_book.py", "--profile", PROFILE, "--cores", "2", "--", *cases,
+           "--forcerun", *cases]
+    with open(out, "w") as fh:
+        proc = subprocess.Popen(cmd, cwd=repo, env=env_for(repo), stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+    def finished():
+        return set(re.findall(r"Finished jobid: \d+ \(Rule: (06_case_\w)\)", out.read_text())) & set(cases)
+    deadline = time.time() + 300
+    while not finished() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = finished()
+    assert 1 <= len(done) < len(cases), (done, out.read_text()[-3000:])
+    rec = repo / J.TIMINGS
+    stamps = {c: (rec / f"{c}.json").stat().st_mtime_ns for c in done}
+    # nothing half-written: every artefact that exists parses, and no temporary file is left
+    for f in (repo / J.ART / "fdi").glob("*"):
+        assert not f.name.startswith("."), f"temporary file left: {f}"
+        json.loads(f.read_text()) if f.suffix == ".json" else np.load(f)
+    started = set(re.findall(r"\[book\] start (06_case_\w)", out.read_text()))
+    p = build(repo, *cases)
+    assert "releasing the lock of a build that was killed" in p.stdout
+    assert {c: (rec / f"{c}.json").stat().st_mtime_ns for c in done} == stamps   # finished: not redone
+    for c in started - done:                                                    # killed mid-way: redone
+        assert (rec / f"{c}.json").stat().st_mtime > t0, c
+    for c in cases:                                                             # and all are complete
+        for f in J.job_table(repo / PROFILE)[c].outputs:
+            assert (repo / f).exists(), f

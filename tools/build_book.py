@@ -52,6 +52,20 @@ def stale_lock() -> bool:
     return True
 
 
+def foreign(profile) -> list:
+    """``--forcerun`` for every job whose output was changed behind the workflow's back, with a message
+    naming the file: the job runs again (and so does every job that reads it), so no page is rendered
+    from an artefact another run wrote."""
+    sys.path.insert(0, str(ROOT / "workflow"))
+    import jobs as J
+    edits = J.foreign_edits(J.job_table(profile))
+    for job, f in edits:
+        print(f"[book] {f} was changed outside the build since job {job} wrote it: rerunning {job} and the "
+              "jobs that read it", flush=True)
+    names = sorted({job for job, _ in edits})
+    return ["--forcerun", *names] if names else []
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     extra = []
@@ -71,6 +85,12 @@ def main(argv=None) -> int:
         print("[book] releasing the lock of a build that was killed", flush=True)
         subprocess.call(snakemake_command(profile, a.cores, False, ["--unlock"]), cwd=str(ROOT),
                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    forced = foreign(profile)
+    if forced and "--forcerun" in extra:    # one --forcerun list: the user's and the edited jobs'
+        k = extra.index("--forcerun") + 1
+        extra = extra[:k] + forced[1:] + extra[k:]
+    else:
+        extra = forced + extra
     rc = subprocess.call(snakemake_command(profile, a.cores, a.dry_run, extra), cwd=str(ROOT))
     print(f"[book] {'dry run' if a.dry_run else 'build'} {'finished' if rc == 0 else 'FAILED'} in "
           f"{time.perf_counter() - t0:.0f} s", flush=True)

@@ -210,7 +210,7 @@ def job_table(profile=None) -> dict:
         for job, w in chain_jobs(ch["name"], f"{ART}/systems/{ch['name']}", ch["title"], ch, spec, prof):
             add(job, w)
     perf = Job(name="90_performance", kind="notebook", chain="main", artifacts=ART, notebook="90_performance",
-               params=_merge(prof, "90_performance", {}), title=None)
+               params=_merge(prof, "90_performance", {}), title=None, threads=2)  # runs last, alone: 2 cores
     perf.reads = (observer_files(ART, "geometry") + observer_files(ART, "paper") + [default_file(ART)]
                   + [f"{ART}/benchmark/{benches[0]['parameters']['label']}.json"]
                   + sorted(j.timing for j in jobs.values()))
@@ -224,13 +224,14 @@ def _merge(prof: dict, stem: str, params: dict) -> dict:
 
 
 def _system_of(params01: dict):
-    from kkl_fdi.pipeline import setup_from_parameters
-    return setup_from_parameters({**notebook_parameters("01_model"), **params01})[0]
+    from kkl_fdi.systems import from_parameters  # light: no torch, so planning the build stays quick
+    p = {**notebook_parameters("01_model"), **params01}
+    return from_parameters(p["system_config"], p["form"], p["n_nodes"], p["measured"], p["random_seed"])
 
 
 def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, prof: dict, extra_pages=()):
     """The jobs of one chain of notebooks with artefact folder ``A``; yields (job, where)."""
-    from kkl_fdi.pipeline import variants_for
+    from kkl_fdi.design import variants_for
     where0 = "main chain" if chain == "main" else f"systems.yml ({chain})"
     page = (lambda stem: stem) if chain == "main" else (lambda stem: f"sys_{chain}_{stem}")
     tag = "main" if chain == "main" else chain
@@ -360,6 +361,44 @@ def observer_files(A: str, variant: str) -> list:
 
 def default_file(A: str) -> str:
     return f"{A}/observers/default.json"
+
+
+# ------------------------------------------------------------------------------------ foreign edits
+def fingerprint(path: Path) -> dict:
+    """Size, modification time and SHA-256 of a file (what a job's record keeps of each output)."""
+    import hashlib
+    st = path.stat()
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": h.hexdigest()}
+
+
+def foreign_edits(jobs: dict, root: Path = ROOT) -> list:
+    """[(job, file)] for every output whose content is no longer what its job wrote (edited, replaced or
+    copied in by hand since): the workflow then reruns that job and every job that reads the file. A
+    file only touched (same content) is not an edit; a missing file Snakemake sees by itself."""
+    out = []
+    for job in jobs.values():
+        rec_path = root / job.timing
+        if not rec_path.exists():
+            continue
+        try:
+            rec = json.loads(rec_path.read_text())
+        except ValueError:
+            out.append((job.name, job.timing))
+            continue
+        for f, fp in (rec.get("outputs") or {}).items():
+            p = root / f
+            if not p.exists():
+                continue
+            st = p.stat()
+            if st.st_size == fp["size"] and st.st_mtime_ns == fp["mtime_ns"]:
+                continue
+            if st.st_size != fp["size"] or fingerprint(p)["sha256"] != fp["sha256"]:
+                out.append((job.name, f))
+    return out
 
 
 # ------------------------------------------------------------------------------------ scheduling

@@ -17,9 +17,12 @@ import numpy as np
 
 #: Which notebook (or command) makes each artefact, for the error raised when one is missing.
 MAKERS = {
-    "setup": "notebooks/01_model.ipynb",
-    "dataset": "notebooks/02_data.ipynb (or `kkl-fdi data`)",
-    "observer": "notebooks/03_observer.ipynb (or `kkl-fdi train`)",
+    "setup": "notebooks/01_model.ipynb (make book: its setup job)",
+    "dataset": "notebooks/02_data.ipynb (make book: its data job)",
+    "observer": "notebooks/03_observer.ipynb (make book: its training jobs)",
+    "fault case": "notebooks/06_fault_case.ipynb for that case",
+    "benchmark": "notebooks/09_benchmark.ipynb (make book: its benchmark jobs)",
+    "benchmark calibration": "the benchmark's calibration job (make book)",
 }
 
 
@@ -27,19 +30,44 @@ class MissingArtifactError(FileNotFoundError):
     """An artefact is missing; the message names what makes it."""
 
 
+def book_dir() -> Path | None:
+    """The book's own artefact folder, ``<repo>/_build/artifacts`` of the repository that holds this
+    package (found from the package's location); None for a package installed outside a repository.
+    Only the book's workflow writes into it (see :func:`guard_write`)."""
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / "_toc.yml").exists() and (parent / "src" / "kkl_fdi").is_dir():
+            return parent / "_build" / "artifacts"
+    return None
+
+
 def artifacts_dir(path=None) -> Path:
-    """Where artefacts live: ``path`` if given, else $KKL_FDI_ARTIFACTS, else ``<repo>/_build/artifacts``
-    (the repository holding this package, found from the package's location), else ~/.kkl-fdi."""
+    """Where artefacts live: ``path`` if given, else $KKL_FDI_ARTIFACTS, else the book's folder
+    (:func:`book_dir`), else ~/.kkl-fdi."""
     if path is not None:
         return Path(path).expanduser().resolve()
     env = os.environ.get("KKL_FDI_ARTIFACTS")
     if env:
         return Path(env).expanduser().resolve()
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        if (parent / "_toc.yml").exists() and (parent / "src" / "kkl_fdi").is_dir():
-            return parent / "_build" / "artifacts"
-    return Path.home() / ".kkl-fdi"
+    return book_dir() or Path.home() / ".kkl-fdi"
+
+
+class BookArtifactError(PermissionError):
+    """A run that is not the book's workflow tried to write into the book's artefact folder."""
+
+
+def guard_write(path) -> None:
+    """Refuse a write into the book's artefact folder from anything but the book's workflow: a notebook
+    run by hand (papermill, JupyterLab) writes into its own folder (:func:`kkl_fdi.pipeline.workspace`),
+    so the pages the build renders always come from the build's own results."""
+    book = book_dir()
+    if book is None or build_mode():
+        return
+    p = Path(path).resolve()
+    if p == book or book in p.parents:
+        raise BookArtifactError(f"{p}: the book's artefacts belong to its build (make book); a notebook run by "
+                                "hand writes to a folder of its own (leave `artifacts` unset, or name another "
+                                "folder)")
 
 
 def config_hash(config: dict) -> str:
@@ -75,7 +103,10 @@ def check_config(expected: dict | None, found: dict, what: str) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` under a temporary name in the same folder, then move it into place:
+    a reader sees the old file or the new one, never half of one (every artefact is written so)."""
     path = Path(path)
+    guard_write(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
     try:

@@ -12,7 +12,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
+
+#: The observer variants (the maps T_θ, T*_η of :mod:`kkl_fdi.models`).
+VARIANTS = ("paper", "geometry")
+
+
+def variants_for(system) -> list:
+    """The observer variants that apply to ``system``: both for a phase network, only ``paper``
+    otherwise (the geometry-aware maps need the shift symmetry of a phase network)."""
+    return [v for v in VARIANTS if v != "geometry" or system.phase_symmetric]
 
 
 @dataclass(frozen=True)
@@ -131,6 +139,7 @@ class ObserverDesign:
             raise ValueError(f"y: expected shape (..., T, {self.n_y}), got {y.shape}")
         if y.shape[-2] < 2:
             raise ValueError(f"y: need at least 2 samples, got {y.shape[-2]}")
+        from scipy.signal import lfilter
         z0 = self._initial(y[..., 0, :], z0)
         a, b0, b1 = self.foh_coefficients(dt)
         T = y.shape[-2]

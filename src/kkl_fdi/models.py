@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-VARIANTS = ("paper", "geometry")
+from .design import VARIANTS  # noqa: F401  (the variants built here)
 
 
 def mlp(n_in: int, n_out: int, hidden: int = 250, layers: int = 3) -> nn.Sequential:

@@ -62,10 +62,9 @@ def default_variant(root=None) -> str:
 
 
 def variants_for(system) -> list:
-    """The observer variants that apply to ``system``: both for a phase network, only ``paper``
-    otherwise (the geometry-aware maps need the shift symmetry of a phase network)."""
-    from .models import VARIANTS
-    return [v for v in VARIANTS if v != "geometry" or system.phase_symmetric]
+    """The observer variants that apply to ``system`` (:func:`kkl_fdi.design.variants_for`)."""
+    from .design import variants_for as _variants_for
+    return _variants_for(system)
 
 
 def trained_variants(root=None, default_first: bool = True) -> list:
@@ -317,3 +316,84 @@ def obtain_datasets(root=None, **params):
     gen = artifacts_dir(root) / "data" / "generation.json"
     seconds = json.loads(gen.read_text())["seconds"] if gen.exists() else float("nan")
     return {name: load_dataset(name, root) for name in recipes}, seconds, how
+
+
+# ------------------------------------------------------------------------------- runs by hand
+def workspace(artifacts=None, run: str = "run", quiet: bool = False) -> Path:
+    """The folder a notebook reads and writes its artefacts in, printed when it is not the build's.
+
+    * Inside the book's workflow: the chain's folder (the book's own, ``artifacts_dir(artifacts)``).
+    * Run any other way (papermill by hand, JupyterLab, nbconvert) with ``artifacts`` unset: a new folder
+      ``<repo>/_build/runs/<run>-<date>T<time>``, named after the run. It starts as a view of the book's
+      artefacts (hard links, no copies), so the run reads the book's upstream results as usual; every
+      write replaces a file of its own folder (all writes are atomic renames), never the book's.
+    * With ``artifacts`` (or $KKL_FDI_ARTIFACTS) naming a folder: that folder, filled in the same way with
+      the book's artefacts it lacks. Give the same folder to a chain of reruns (03, then 04–07) to get a
+      consistent set.
+
+    The book's own folder is refused outside the build (:class:`kkl_fdi.artifacts.BookArtifactError`).
+    """
+    import datetime
+    import os
+
+    from .artifacts import BookArtifactError, book_dir, build_mode
+    if build_mode():
+        return artifacts_dir(artifacts)
+    book = book_dir()
+    explicit = artifacts is not None or bool(os.environ.get("KKL_FDI_ARTIFACTS"))
+    if explicit:
+        target = artifacts_dir(artifacts)
+        if book is not None and target == book:
+            raise BookArtifactError(f"artifacts: {target} is the book's artefact folder, which only its build "
+                                    "writes; name another folder, or leave `artifacts` unset for a new one")
+    elif book is None:
+        target = artifacts_dir()
+    else:
+        stamp = datetime.datetime.now().strftime("%Y%m%dT%H%M%S")
+        target = book.parent / "runs" / f"{run}-{stamp}"
+        k = 1
+        while target.exists():
+            k += 1
+            target = book.parent / "runs" / f"{run}-{stamp}-{k}"
+    n = _seed(target, book) if book is not None and book.is_dir() and target != book else 0
+    if not quiet:
+        print(f"This run writes its artefacts to {target}" + (f" (it reads the book's {n} artefact file(s) "
+              f"from {book} through links, and never writes there)" if n else ""))
+    return target
+
+
+def _seed(target: Path, book: Path) -> int:
+    """Hard-link (else copy) into ``target`` every file of ``book`` that ``target`` lacks; returns the count."""
+    import os
+    import shutil
+    n = 0
+    for src in book.rglob("*"):
+        if not src.is_file() or src.name.startswith("."):
+            continue
+        dst = target / src.relative_to(book)
+        if dst.exists():
+            continue
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copy2(src, dst)
+        n += 1
+    return n
+
+
+def load_cases(cases, root=None) -> dict:
+    """{case: the saved result of notebook 6} for the given cases, each checked against the observers
+    now under ``root``: a case computed with other weights (an older observer, or a case left over in a
+    rerun's folder) raises ``ValueError`` naming its file, so a page never mixes results of two runs."""
+    out = {}
+    for c in cases:
+        p = require(artifacts_dir(root) / "fdi" / f"case_{c}.json", "fault case")
+        meta = json.loads(p.read_text())
+        for v, digest in (meta.get("observers") or {}).items():
+            now = KKLObserver.load(observer_dir(v, root)).weights_sha256
+            if digest != now:
+                raise ValueError(f"{p}: computed with other {v!r} observer weights than the ones in "
+                                 f"{observer_dir(v, root)}; rerun notebooks/06_fault_case.ipynb for case {c}")
+        out[c] = meta
+    return out

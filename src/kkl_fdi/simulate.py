@@ -8,7 +8,6 @@ entering ẋ additively as in eq. (system_state).
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from .utils import default_device, time_steps
 
@@ -23,7 +22,7 @@ def time_grid(t_end: float = 30.0, n_samples: int = 4000, t_start: float = 0.0) 
 
 
 def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None,
-        device: str | torch.device | None = None, stats: dict | None = None,
+        device=None, stats: dict | None = None,
         noise: np.ndarray | None = None) -> np.ndarray:
     """Integrate a batch of initial conditions ``x0`` (B, n_x) on the grid ``t``; returns (B, T, n_x).
 
@@ -48,6 +47,7 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     if dev.type == "cpu":  # small batches: numpy has far less per-operation overhead than torch
         x, f, to_np = x0.copy(), system.f_numpy, (lambda a: a)
     else:
+        import torch
         x, f = torch.as_tensor(x0, device=dev), system.f_torch
         to_np = lambda a: a.cpu().numpy()  # noqa: E731
     out = np.empty((x0.shape[0], t.size, system.n_x))
@@ -57,7 +57,7 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
         if gen is not None or noise is not None:
             w_np = sigma_w * gen.standard_normal(x0.shape) if noise is None else noise[:, k]
             w_max = max(w_max, float(np.abs(w_np).max()))
-            w = w_np if dev.type == "cpu" else torch.as_tensor(w_np, device=dev)
+            w = w_np if dev.type == "cpu" else __import__("torch").as_tensor(w_np, device=dev)
             g = lambda s, w=w: f(s) + w  # noqa: E731
         else:
             g = f

@@ -17,9 +17,12 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from importlib import resources
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:   # torch loads lazily, on first use
+    import torch
 
 KURAMOTO_FORMS = ("authors", "printed", "random")
 
@@ -52,11 +55,12 @@ class System:
 
     def f(self, x):
         """Vector field f(x) for a batch ``(..., n_x)``; numpy in, numpy out, torch in, torch out."""
-        if isinstance(x, torch.Tensor):
-            return self.f_torch(x)
-        return self.f_numpy(np.asarray(x, dtype=np.float64))
+        if isinstance(x, np.ndarray) or not hasattr(x, "detach"):
+            return self.f_numpy(np.asarray(x, dtype=np.float64))
+        return self.f_torch(x)
 
     def f_numpy(self, x: np.ndarray) -> np.ndarray:
+        import torch
         return self.f_torch(torch.as_tensor(x)).numpy()
 
     def h(self, x):
@@ -94,8 +98,7 @@ class Kuramoto(System):
         self.omega = omega
         self.A = A
         self.K = float(K)
-        self._omega_t = torch.as_tensor(omega)
-        self._A_t = torch.as_tensor(A)
+        self._torch = None   # ω and A as tensors, made on the first torch evaluation (torch loads lazily)
 
     def f_torch(self, x: torch.Tensor) -> torch.Tensor:
         """authors: ω_i + (K/N) Σ_j A_ji sin(θ_j − θ_i);  printed: ω_i + Σ_j a_ij sin(θ_i − θ_j).
@@ -103,7 +106,11 @@ class Kuramoto(System):
         Evaluated with sin(θ_j − θ_i) = sin θ_j cos θ_i − cos θ_j sin θ_i: two matrix products, no
         N × N matrix of differences per sample.
         """
-        return self._f(x, torch.sin, torch.cos, self._omega_t.to(x), self._A_t.to(x))
+        import torch
+        if self._torch is None:
+            self._torch = (torch.as_tensor(self.omega), torch.as_tensor(self.A))
+        om, Am = self._torch
+        return self._f(x, torch.sin, torch.cos, om.to(x), Am.to(x))
 
     def f_numpy(self, x: np.ndarray) -> np.ndarray:
         return self._f(x, np.sin, np.cos, self.omega, self.A)
@@ -163,6 +170,7 @@ class Rossler(System):
         self.a, self.b, self.c = float(a), float(b), float(c)
 
     def f_torch(self, x):
+        import torch
         return self._f(x, torch.stack)
 
     def f_numpy(self, x):

@@ -2,13 +2,17 @@
 from __future__ import annotations
 
 import random
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:   # torch loads lazily, on first use
+    import torch
 
 
 def default_device(device=None) -> torch.device:
     """The given device, else CUDA when present, else the CPU."""
+    import torch
     if device is not None:
         return torch.device(device)
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -16,6 +20,7 @@ def default_device(device=None) -> torch.device:
 
 def seed_everything(seed: int) -> None:
     """Seed Python, numpy and torch (CPU and CUDA)."""
+    import torch
     random.seed(seed)
     np.random.seed(seed % (2 ** 32))
     torch.manual_seed(seed)

@@ -211,7 +211,8 @@ def main(argv=None) -> int:
            + me.ru_utime - self0.ru_utime + me.ru_stime - self0.ru_stime)
     rec = {"job": job.name, "kind": job.kind, "chain": job.chain, "notebook": job.notebook, "start": start,
            "end": time.time(), "wall_s": wall, "cpu_s": cpu, "threads": job.threads,
-           "max_rss_mb": max(ch.ru_maxrss, me.ru_maxrss) / 1024.0}
+           "max_rss_mb": max(ch.ru_maxrss, me.ru_maxrss) / 1024.0,
+           "outputs": {f: J.fingerprint(ROOT / f) for f in job.outputs if f != job.timing}}
     from kkl_fdi.artifacts import atomic_write_json
     atomic_write_json(ROOT / job.timing, rec)
     print(f"[book] done  {job.name} in {wall:.0f} s", flush=True)
