@@ -179,17 +179,17 @@ def tree_hashes(root: Path) -> dict:
 
 
 def papermill(repo: Path, nb: str, out: Path, **params):
+    """Run a notebook by hand, as a user would: a papermill process with the copy's package and no
+    build marker in its environment."""
     import papermill as pm
-    env = env_for(repo)
-    old = dict(os.environ)
-    os.environ.clear()
-    os.environ.update(env)
-    try:   # the kernel inherits this environment: the copy's package, no build marker
-        pm.execute_notebook(str(repo / "notebooks" / f"{nb}.ipynb"), str(out), parameters=params, cwd=str(out.parent),
-                            kernel_name="python3", progress_bar=False)
-    finally:
-        os.environ.clear()
-        os.environ.update(old)
+    cmd = [str(Path(sys.executable).with_name("papermill")), str(repo / "notebooks" / f"{nb}.ipynb"), str(out),
+           "--cwd", str(out.parent), "-k", "python3", "--no-progress-bar", "-y", json.dumps(params)]
+    p = subprocess.run(cmd, env=env_for(repo), capture_output=True, text=True)
+    if p.returncode:
+        errors = [o for c in json.loads(out.read_text())["cells"] for o in c.get("outputs", [])
+                  if o.get("output_type") == "error"] if out.exists() else []
+        ename, evalue = (errors[0]["ename"], errors[0]["evalue"]) if errors else ("papermill", p.stderr[-3000:])
+        raise pm.PapermillExecutionError(0, 0, "", ename, evalue, [f"{ename}: {evalue}"])
     return json.loads(out.read_text())
 
 
@@ -214,11 +214,14 @@ def test_rerun_chain_in_its_own_folder_is_consistent(repo, tmp_path):
     book = repo / J.ART
     before = tree_hashes(book)
     d = tmp_path / "rerun"
-    papermill(repo, "03_observer", tmp_path / "03.ipynb", **{**prof["03_observer"], "epochs": 2, "artifacts": str(d)})
-    papermill(repo, "04_bounds", tmp_path / "04.ipynb", **{**prof["04_bounds"], "artifacts": str(d)})
-    papermill(repo, "05_isolation", tmp_path / "05.ipynb", **{**prof["05_isolation"], "artifacts": str(d)})
-    papermill(repo, "06_fault_case", tmp_path / "06.ipynb", **{**prof["06_fault_case"], "case": "a",
-                                                               "artifacts": str(d)})
+    one = {"variants": ["geometry"], "artifacts": str(d)}       # the default observer only, to keep it short
+    papermill(repo, "03_observer", tmp_path / "03.ipynb", **{**prof["03_observer"], "epochs": 2, **one})
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(2) as ex:          # 04 and 05 read the same observer and write different files
+        jobs = [ex.submit(papermill, repo, "04_bounds", tmp_path / "04.ipynb", **{**prof["04_bounds"], **one}),
+                ex.submit(papermill, repo, "05_isolation", tmp_path / "05.ipynb", **{**prof["05_isolation"], **one})]
+        [j.result() for j in jobs]
+    papermill(repo, "06_fault_case", tmp_path / "06.ipynb", **{**prof["06_fault_case"], "case": "a", **one})
     assert tree_hashes(book) == before
     from kkl_fdi.observer import KKLObserver
     mine = KKLObserver.load(d / "observers" / "geometry")
@@ -231,7 +234,7 @@ def test_rerun_chain_in_its_own_folder_is_consistent(repo, tmp_path):
     # the Fig. 2 page refuses to mix: cases b–e in that folder are still the book's, made with other weights
     import papermill as pm
     with pytest.raises(pm.PapermillExecutionError, match="computed with other"):
-        papermill(repo, "07_fig2", tmp_path / "07.ipynb", artifacts=str(d))
+        papermill(repo, "07_fig2", tmp_path / "07.ipynb", cases=["a", "b"], artifacts=str(d))
 
 
 def test_an_artefact_edited_by_hand_is_rebuilt_with_its_readers(repo):
@@ -284,6 +287,23 @@ def test_benchmark_chunks_split_records_by_seed():
     assert sorted(j.params["job"] for j in chunks) == list(range(len(chunks)))
     gather = table["bench_main_sigma_0.02_gather"]
     assert all(f in gather.inputs for j in chunks for f in j.writes)
+
+
+def test_a_failing_notebook_stops_the_build_naming_the_cell_error(repo):
+    """(Near the end of this file: it leaves case b to be rebuilt, which the next test does.)"""
+    runs = repo / "notebooks/fig2_cases.yml"
+    old = runs.read_text()
+    runs.write_text(old.replace("parameters: {case: b}", "parameters: {case: b, detection: nope}"))
+    try:
+        p = build(repo, "06_case_b", check=False)
+    finally:
+        runs.write_text(old)
+    out = p.stdout + p.stderr
+    assert p.returncode != 0
+    assert "[book] FAILED 06_case_b: notebooks/06_fault_case.ipynb (page 06_case_b)" in out
+    assert "ValueError: detection: unknown threshold 'nope'" in out
+    assert not (repo / J.ART / "fdi" / "case_b.json").exists()          # its outputs are removed
+    assert (repo / J.BUILD / "logs" / "06_case_b.failed.ipynb").exists()
 
 
 def test_killed_build_resumes_without_redoing_finished_jobs(repo, tmp_path):

@@ -23,14 +23,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def snakemake_command(profile: str | None = None, cores: int | None = None, dry_run: bool = False,
                       extra=()) -> list:
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(ROOT / "workflow" / "Snakefile"),
-           "--directory", str(ROOT), "--cores", str(cores or os.cpu_count() or 1), "--rerun-incomplete",
-           "--quiet", "rules", "host"]
+    """The snakemake command line. Options that take several values come first, and a flag without
+    values stands last before ``extra``, so targets and options in ``extra`` are read as such."""
+    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(ROOT / "workflow" / "Snakefile")]
     if profile:
         cmd += ["--config", f"profile={profile}"]
+    cmd += ["--quiet", "rules", "host", "--directory", str(ROOT), "--cores", str(cores or os.cpu_count() or 1)]
     if dry_run:
         cmd += ["--dry-run"]
-    return cmd + list(extra)
+    return cmd + ["--rerun-incomplete"] + list(extra)
 
 
 def stale_lock() -> bool:

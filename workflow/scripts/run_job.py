@@ -22,6 +22,10 @@ import time
 import traceback
 from pathlib import Path
 
+# jsonschema (through nbformat, through papermill) imports rfc3987-syntax when it is installed, and that
+# package builds a parser at import: a second per job, for a URI format check nbformat never uses.
+sys.modules.setdefault("rfc3987_syntax", None)
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 import jobs as J  # noqa: E402  (workflow/jobs.py)

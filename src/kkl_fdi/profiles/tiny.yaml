@@ -21,6 +21,8 @@
   n_samples: 400
   n_ivp: 1
   pde_batch: 16
+  n_online: 200
+  ukf_batch: 4
 04_bounds:
   n_lip: 50
   eval_seeds: [11]
