@@ -137,7 +137,14 @@ def test_cli_round_trip(model, tmp_path, capsys):
     assert "4" in res["isolated"]
     header = out.read_text().splitlines()[0].split(",")
     assert header == ["t"] + [f"r{i}" for i in range(1, 6)] + [f"dr{i}" for i in range(1, 6)] + ["detected"] + \
-        [f"isolated{i}" for i in range(1, 6)]
+        [f"{k}{i}" for k in ("isolated", "missing", "invalid") for i in range(1, 6)]
+    # blocks of any size give the same file
+    out2 = tmp_path / "out2.csv"
+    assert main(["detect", str(out_in), "-o", str(out2), "--model", str(path), "--block", "77"]) == 0
+    assert json.loads(capsys.readouterr().out) == res
+    a, b = np.loadtxt(out, delimiter=",", skiprows=1), np.loadtxt(out2, delimiter=",", skiprows=1)
+    assert np.array_equal(a[:, 11:], b[:, 11:])                                  # the decisions, exactly
+    np.testing.assert_allclose(a[:, :11], b[:, :11], rtol=0, atol=1e-6)          # residuals, to float32 rounding
     assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=2", "-o", str(out_in),
                  "--model", str(path), "--t-end", "8"]) == 0
 
@@ -170,3 +177,174 @@ def test_cli_model_without_thresholds(model, tmp_path, capsys):
     assert main(["simulate", "--case", "z", "-o", str(tmp_path / "x.csv"), "--model", str(path)]) == 2
     bad_fault = ["simulate", "--fault", "kind=bias,sensor=one", "-o", str(tmp_path / "x.csv"), "--model", str(path)]
     assert main(bad_fault) == 2
+
+
+def test_blocks_give_the_decisions_of_the_whole_record(model):
+    """A record fed in blocks of any size (filter state and decisions carried across) decides exactly
+    as the whole record at once."""
+    path, obs = model
+    det = Detector.from_thresholds(obs, path)
+    sim = simulate_case(obs.system, obs.design, [Fault("bias", 2, onset=4.0), Fault("failure", 4, onset=6.0)],
+                        sigma=0.02, seed=5, t_end=8.0, dt=obs.meta["dt"])
+    t, y = sim["t"], sim["y"]
+    full = det.run(t, y)
+    for size in (1000, 333, 7):
+        edges = list(range(0, t.size, size)) + [t.size]
+        parts = list(det.run_chunks((t[a:b], y[a:b]) for a, b in zip(edges[:-1], edges[1:])))
+        np.testing.assert_allclose(np.concatenate([p.y_hat for p in parts]), full.y_hat, rtol=0, atol=1e-6)
+        assert np.array_equal(np.concatenate([p.detected for p in parts]), full.detected)
+        assert np.array_equal(np.concatenate([p.isolated for p in parts]), full.isolated)
+    st = det.state()
+    list(det.run_chunks([(t[:500], y[:500]), (t[500:], y[500:])], st))
+    assert {k: v for k, v in st.summary().items()} == full.summary()
+    with pytest.raises(ValueError, match="^t: block starts"):
+        list(det.run_chunks([(t[:500], y[:500]), (t[501:], y[501:])]))
+
+
+@pytest.mark.parametrize("bad", [1e308, np.inf, -np.inf])
+def test_an_invalid_reading_is_a_fault_of_its_sensor_not_poison(model, bad):
+    """One absurd reading (a sentinel, a bit flip, an overflow) is detected and isolated to its sensor at
+    once; it never enters the filter, the state stays finite, and a real fault later is still caught.
+    The whole-record form and the online form agree."""
+    path, obs = model
+    det = Detector.from_thresholds(obs, path)
+    sim = simulate_case(obs.system, obs.design, [Fault("bias", 5, onset=6.0, magnitude=1.0)], sigma=0.02, seed=7,
+                        t_end=8.0, dt=obs.meta["dt"])
+    t, y = sim["t"], sim["y"].copy()
+    k = int(np.searchsorted(t, 2.0))
+    y[k, 2] = bad
+    full = det.run(t, y)
+    assert full.invalid[k, 2] and full.invalid.sum() == 1
+    assert full.detected[k] and full.isolated[k, 2]
+    assert full.invalid_times == {3: float(t[k])} and full.isolation_times[3] <= float(t[k])
+    assert np.all(np.isfinite(full.r)) and np.all(np.isfinite(full.y_hat))
+    clean = det.run(t, sim["y"])                                        # the same record without the bad reading
+    after = t > t[k] + 0.5
+    np.testing.assert_allclose(full.r[after], clean.r[after], atol=1e-3)  # its effect is gone within 0.5 s
+    assert np.array_equal(full.detected[after], clean.detected[after])
+    assert (full.r[(t >= 6.0) & (t < 6.1), 4] > det.tau[4]).any()      # and the real fault later is still seen
+    on = det.online(obs.meta["dt"])
+    steps = [on.step(tk, yk) for tk, yk in zip(t, y)]
+    assert np.array_equal(np.array([s.detected for s in steps]), full.detected)
+    assert np.array_equal(np.stack([s.isolated for s in steps]), full.isolated)
+    assert on.summary() == full.summary()
+
+
+def test_missing_readings_are_held_counted_and_not_alarms(model):
+    path, obs = model
+    det = Detector.from_thresholds(obs, path)
+    sim = simulate_case(obs.system, obs.design, [], sigma=0.02, seed=8, t_end=6.0, dt=obs.meta["dt"])
+    t, y = sim["t"], sim["y"].copy()
+    y[300, 1] = np.nan
+    y[301:305, :] = np.nan
+    clean = det.run(t, sim["y"])
+    res = det.run(t, y)
+    assert res.summary()["samples_with_missing_readings"] == 5 and not res.invalid.any()
+    assert np.all(np.isfinite(res.r)) and res.y[300, 1] == y[299, 1]      # held
+    assert res.detection_time == clean.detection_time
+    on = det.online(obs.meta["dt"])
+    steps = [on.step(tk, yk) for tk, yk in zip(t, y)]
+    assert np.array_equal(np.stack([s.isolated for s in steps]), res.isolated)
+    assert on.summary() == res.summary()
+    y[0, 3] = np.nan
+    with pytest.raises(ValueError, match="sensor 4 has no valid reading"):
+        det.run(t, y)
+
+
+def _garbage_csv(path, obs, tmp_path, capsys):
+    """A simulated record with a sentinel, an infinity, a NaN and an empty field in it."""
+    src = tmp_path / "clean.csv"
+    assert main(["simulate", "--fault", "kind=bias,sensor=5,onset=6,magnitude=1", "-o", str(src), "--model", str(path),
+                 "--t-end", "8", "--seed", "2"]) == 0
+    capsys.readouterr()
+    lines = src.read_text().splitlines()
+    def put(k, col, val):
+        f = lines[k].split(",")
+        f[col] = val
+        lines[k] = ",".join(f)
+    put(300, 3, "1e308")        # sensor 3 at sample 300: absurd
+    put(400, 1, "inf")          # sensor 1: infinite
+    put(410, 2, "-inf")         # sensor 2
+    put(500, 4, "nan")          # sensor 4: missing
+    put(501, 4, "")             # sensor 4: missing (an empty field)
+    bad = tmp_path / "garbage.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    return bad, lines
+
+
+def test_cli_garbage_readings_are_faults_not_poison(model, tmp_path, capsys):
+    path, obs = model
+    bad, lines = _garbage_csv(path, obs, tmp_path, capsys)
+    out = tmp_path / "out.csv"
+    assert main(["detect", str(bad), "-o", str(out), "--model", str(path), "--block", "128"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    t = [float(line.split(",")[0]) for line in lines[1:]]
+    assert summ["invalid"] == {"1": t[399], "2": t[409], "3": t[299]}
+    assert summ["samples_with_missing_readings"] == 2
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert np.all(np.isfinite(rows)) and rows[299, 1 + 10 + 1 + 2] == 1          # isolated3 at that sample
+    assert rows[(rows[:, 0] >= 6.0) & (rows[:, 0] < 6.1), 11].any()               # the bias at 6 s still detected
+
+
+def test_cli_stream_on_stdin(model, tmp_path, capsys):
+    """`kkl-fdi detect -` as it would run behind a pipe: JSON lines as alarms happen, the summary at the end,
+    the same decisions as the file; a malformed line stops it with exit status 2 after what it wrote."""
+    import subprocess
+    import sys
+    path, obs = model
+    bad, lines = _garbage_csv(path, obs, tmp_path, capsys)
+    assert main(["detect", str(bad), "-o", str(tmp_path / "o.csv"), "--model", str(path)]) == 0
+    whole = json.loads(capsys.readouterr().out)
+    cmd = [sys.executable, "-m", "kkl_fdi.cli", "detect", "-", "--model", str(path)]
+    p = subprocess.run(cmd, input="\n".join(lines) + "\n", capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    events = [json.loads(x) for x in p.stdout.splitlines()]
+    assert events[-1]["event"] == "summary"
+    summ = {k: v for k, v in events[-1].items() if k != "event"}
+    assert summ == whole
+    assert {e["sensor"] for e in events if e["event"] == "invalid"} == {1, 2, 3}
+    assert any(e["event"] == "detected" for e in events)
+    broken = lines[:600] + ["7.5,1,2,oops,4,5"] + lines[600:]
+    p = subprocess.run(cmd, input="\n".join(broken) + "\n", capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "<stdin> line 601, column y3" in p.stderr
+    assert any(json.loads(x)["event"] == "invalid" for x in p.stdout.splitlines())   # alarms already written stay
+
+
+def test_cli_stream_interrupted_prints_what_it_saw(model, tmp_path, capsys):
+    import signal
+    import subprocess
+    import sys
+    import time
+    path, obs = model
+    src = tmp_path / "in.csv"
+    assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=2", "-o", str(src), "--model", str(path),
+                 "--t-end", "4"]) == 0
+    capsys.readouterr()
+    lines = src.read_text().splitlines()
+    p = subprocess.Popen([sys.executable, "-m", "kkl_fdi.cli", "detect", "-", "--model", str(path)],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p.stdin.write("\n".join(lines[:201]) + "\n")
+    p.stdin.flush()
+    time.sleep(3.0)                           # it has read them; the stream stays open, as a live one does
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 130, err
+    last = json.loads(out.splitlines()[-1])
+    assert last["event"] == "summary" and last["stopped"] == "interrupted" and last["samples"] == 200
+
+
+def test_cli_simulate_into_a_pipe_to_detect(model, tmp_path):
+    """The README's pipe, `kkl-fdi simulate ... -o - | kkl-fdi detect -`."""
+    import subprocess
+    import sys
+    path, _ = model
+    cli = [sys.executable, "-m", "kkl_fdi.cli"]
+    sim = subprocess.Popen(cli + ["simulate", "--fault", "kind=bias,sensor=2,onset=3,magnitude=1", "-o", "-",
+                                  "--model", str(path), "--t-end", "5"], stdout=subprocess.PIPE)
+    det = subprocess.run(cli + ["detect", "-", "--model", str(path)], stdin=sim.stdout, capture_output=True,
+                         text=True)
+    sim.wait()
+    assert sim.returncode == 0 and det.returncode == 0, det.stderr
+    events = [json.loads(x) for x in det.stdout.splitlines()]
+    assert events[-1]["event"] == "summary" and events[-1]["samples"] == 667
+    assert any(e["event"] == "detected" for e in events)

@@ -170,6 +170,15 @@ def test_run_file_errors_stop_the_build_before_any_job(repo):
             assert records(repo) == before
     finally:
         runs.write_text(old)
+    systems = repo / "notebooks/systems.yml"
+    old = systems.read_text()
+    try:
+        systems.write_text(old.replace("    08_bank:\n      parameters: {epochs: 10}",
+                                       "    08_banks:\n      parameters: {}"))
+        p = build(repo, check=False)
+        assert p.returncode != 0 and "unknown notebook '08_banks'" in p.stdout + p.stderr
+    finally:
+        systems.write_text(old)
 
 
 def tree_hashes(root: Path) -> dict:

@@ -1,14 +1,20 @@
 """``kkl-fdi`` command line.
 
     kkl-fdi detect INPUT.csv -o OUTPUT.csv [--model DIR]     residuals and FDI decisions for a record
+    kkl-fdi detect - [--model DIR]                           a live stream on standard input
     kkl-fdi simulate --case a -o FILE.csv [--model DIR]      a Fig. 2 case as an input CSV
     kkl-fdi simulate --fault kind=bias,sensor=2,onset=5 -o FILE.csv
     kkl-fdi info                                             where the artefacts are
 
 Input CSV: header ``t,y1,…,y{n_y}``, one row per sample, t strictly increasing with the spacing the
-model was trained for. Output CSV: ``t, r1..r{n_y}, dr1..dr{n_y}, detected, isolated1..isolated{n_y}``.
-``detect`` prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}}``.
-Errors are one line on stderr and exit status 2; nothing is written to OUTPUT on error.
+model was trained for. A file of any length is read and decided in blocks (memory stays bounded).
+An empty field or ``nan`` is a missing reading (held, counted); ``inf`` or a reading beyond
+``kkl_fdi.observer.INVALID_ABS`` is an invalid reading, a fault of its sensor. Output CSV: ``t,
+r1..r{n_y}, dr1..dr{n_y}, detected, isolated1..isolated{n_y}, missing1.., invalid1..``. ``detect``
+prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}, "invalid": {…}, …}``;
+with ``-`` it prints one JSON line per alarm as it happens, and the summary at the end of the input
+(or when interrupted). Errors are one line on stderr and exit status 2; nothing is written to OUTPUT
+on error.
 """
 from __future__ import annotations
 
@@ -16,7 +22,9 @@ import argparse
 import csv
 import io
 import json
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -47,59 +55,6 @@ def _load(model_dir: Path):
         raise CLIError(f"--model: cannot load the observer in {model_dir}: {e}") from None
 
 
-def read_record(path: Path, n_y: int, dt_model: float | None, rtol: float = 1e-3):
-    """Parse and validate an input CSV; returns (t, y). Raises CLIError naming the file and line."""
-    p = Path(path)
-    if not p.exists():
-        raise CLIError(f"INPUT: {p} does not exist")
-    text = p.read_text()
-    if not text.strip():
-        raise CLIError(f"INPUT: {p} is empty")
-    rows = list(csv.reader(io.StringIO(text)))
-    header = [h.strip() for h in rows[0]]
-    expected = ["t"] + [f"y{i}" for i in range(1, n_y + 1)]
-    if header != expected:
-        missing = [c for c in expected if c not in header]
-        extra = [c for c in header if c not in expected]
-        what = "; ".join(s for s in (f"missing column(s) {missing}" if missing else "",
-                                     f"unexpected column(s) {extra}" if extra else "",
-                                     "columns out of order" if not missing and not extra else "") if s)
-        raise CLIError(f"INPUT: {p} header must be {','.join(expected)}: {what}")
-    data = []
-    for ln, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) != len(expected):
-            raise CLIError(f"INPUT: {p} line {ln}: expected {len(expected)} values, got {len(row)}")
-        vals = []
-        for name, c in zip(expected, row):
-            try:
-                vals.append(float(c))
-            except ValueError:
-                raise CLIError(f"INPUT: {p} line {ln}, column {name}: {c.strip()!r} is not a number") from None
-        data.append(vals)
-    if len(data) < 2:
-        raise CLIError(f"INPUT: {p} needs at least 2 samples, got {len(data)}")
-    arr = np.asarray(data)
-    t, y = arr[:, 0], arr[:, 1:]
-    if not np.all(np.isfinite(t)):
-        raise CLIError(f"INPUT: {p} column t holds a non-finite value")
-    d = np.diff(t)
-    if np.any(d <= 0):
-        k = int(np.flatnonzero(d <= 0)[0]) + 3
-        raise CLIError(f"INPUT: {p} line {k}: t must be strictly increasing")
-    if dt_model is not None:
-        bad = np.abs(d - dt_model) > rtol * dt_model
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0]) + 3
-            raise CLIError(f"INPUT: {p} line {k}: sample spacing {d[k - 3]:.6g} s differs from the model's "
-                           f"dt = {dt_model:.6g} s (tolerance {rtol:g} relative)")
-    if not np.all(np.isfinite(y)):
-        raise CLIError(f"INPUT: {p} holds NaN or infinite measurements; the whole-record detector needs "
-                       "complete data")
-    return t, y
-
-
 def _atomic_csv(path: Path, header, rows: np.ndarray, fmt) -> None:
     from .artifacts import atomic_write_bytes
     buf = io.StringIO()
@@ -108,29 +63,199 @@ def _atomic_csv(path: Path, header, rows: np.ndarray, fmt) -> None:
     atomic_write_bytes(Path(path), buf.getvalue().encode())
 
 
-def cmd_detect(a) -> int:
+def _detector(a):
+    from .bounds import thresholds_path
     from .fdi import Detector
     model = _model_dir(a.model)
     obs = _load(model)
-    from .bounds import thresholds_path
     for section, nb in (("detection", "04_bounds"), ("isolation", "05_isolation")):
         if not thresholds_path(model, section).exists():
             raise CLIError(f"--model: {model} has no {thresholds_path(model, section).name}; run "
                            f"notebooks/{nb}.ipynb for it")
     try:
-        det = Detector.from_thresholds(obs, model, a.detection, a.isolation)
+        return obs, Detector.from_thresholds(obs, model, a.detection, a.isolation)
     except (ValueError, FileNotFoundError) as e:
         raise CLIError(str(e)) from None
-    t, y = read_record(a.input, obs.system.n_y, obs.meta.get("dt"))
-    res = det.run(t, y)
+
+
+def _number(name, text, where):
+    text = text.strip()
+    if not text:
+        return float("nan")                      # an empty field: a missing reading
+    try:
+        return float(text)
+    except ValueError:
+        raise CLIError(f"{where}, column {name}: {text!r} is not a number") from None
+
+
+class LineReader:
+    """Validates a measurement CSV line by line (header, field count, numbers, time steps) and turns it
+    into samples; every error names the source and the line, as a :class:`CLIError`."""
+
+    def __init__(self, source: str, header_line: str | None, n_y: int, dt_model: float | None,
+                 rtol: float = 1e-3):
+        self.source, self.n_y, self.dt, self.rtol = source, n_y, dt_model, rtol
+        self.expected = ["t"] + [f"y{i}" for i in range(1, n_y + 1)]
+        if header_line is None or not header_line.strip():
+            raise CLIError(f"INPUT: {source} is empty")
+        header = [h.strip() for h in next(csv.reader([header_line]))]
+        if header != self.expected:
+            missing = [c for c in self.expected if c not in header]
+            extra = [c for c in header if c not in self.expected]
+            what = "; ".join(x for x in (f"missing column(s) {missing}" if missing else "",
+                                         f"unexpected column(s) {extra}" if extra else "",
+                                         "columns out of order" if not missing and not extra else "") if x)
+            raise CLIError(f"INPUT: {source} header must be {','.join(self.expected)}: {what}")
+        self.line = 1
+        self.t_last = None
+
+    def parse(self, text: str):
+        """(t, y) of one data line, or None for a blank line."""
+        self.line += 1
+        where = f"INPUT: {self.source} line {self.line}"
+        if not text.strip():
+            return None
+        row = next(csv.reader([text]))
+        if len(row) != len(self.expected):
+            raise CLIError(f"{where}: expected {len(self.expected)} values, got {len(row)}")
+        vals = [_number(n, c, where) for n, c in zip(self.expected, row)]
+        t = vals[0]
+        if not np.isfinite(t):
+            raise CLIError(f"{where}: t must be a finite number")
+        if self.t_last is not None:
+            d = t - self.t_last
+            if not d > 0:
+                raise CLIError(f"{where}: t must be strictly increasing")
+            if self.dt is not None and abs(d - self.dt) > self.rtol * self.dt:
+                raise CLIError(f"{where}: sample spacing {d:.6g} s differs from the model's dt = {self.dt:.6g} s "
+                               f"(tolerance {self.rtol:g} relative)")
+        self.t_last = t
+        return t, vals[1:]
+
+
+def _blocks(reader: LineReader, fh, size: int = 20000):
+    """Blocks (t, y) of ``size`` samples from the rest of ``fh``."""
+    ts, ys = [], []
+    for text in fh:
+        got = reader.parse(text)
+        if got is None:
+            continue
+        ts.append(got[0])
+        ys.append(got[1])
+        if len(ts) == size:
+            yield np.asarray(ts), np.asarray(ys, dtype=np.float64)
+            ts, ys = [], []
+    if ts:
+        yield np.asarray(ts), np.asarray(ys, dtype=np.float64)
+
+
+def cmd_detect(a) -> int:
+    obs, det = _detector(a)
+    if str(a.input) == "-":
+        return _detect_stream(a, obs, det)
+    if a.output is None:
+        raise CLIError("-o/--output: needed for a file (only a stream on standard input, '-', goes without)")
+    p = Path(a.input)
+    if not p.exists():
+        raise CLIError(f"INPUT: {p} does not exist")
     n = obs.system.n_y
     header = (["t"] + [f"r{i}" for i in range(1, n + 1)] + [f"dr{i}" for i in range(1, n + 1)] + ["detected"]
-              + [f"isolated{i}" for i in range(1, n + 1)])
-    rows = np.column_stack([t, res.r, res.dr, res.detected.astype(int), res.isolated.astype(int)])
-    fmt = ["%.9g"] * (1 + 2 * n) + ["%d"] * (1 + n)
-    _atomic_csv(a.output, header, rows, fmt)
-    print(json.dumps(res.summary()))
+              + [f"isolated{i}" for i in range(1, n + 1)] + [f"missing{i}" for i in range(1, n + 1)]
+              + [f"invalid{i}" for i in range(1, n + 1)])
+    fmt = ["%.9g"] * (1 + 2 * n) + ["%d"] * (1 + 3 * n)
+    out = Path(a.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix="." + out.name + ".", suffix=".tmp")
+    state = det.state()
+    try:
+        with open(p) as fh, os.fdopen(fd, "w") as w:
+            reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
+            w.write(",".join(header) + "\n")
+            blocks = _blocks(reader, fh, a.block)
+            first = next(blocks, None)
+            if first is None or first[0].size < 2:
+                raise CLIError(f"INPUT: {p} needs at least 2 samples")
+            import itertools
+            try:
+                for res in det.run_chunks(itertools.chain([first], blocks), state):
+                    np.savetxt(w, np.column_stack([res.t, res.r, res.dr, res.detected.astype(int),
+                                                   res.isolated.astype(int), res.missing.astype(int),
+                                                   res.invalid.astype(int)]), delimiter=",", fmt=fmt)
+            except ValueError as e:
+                raise CLIError(f"INPUT: {p}: {e}") from None
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    print(json.dumps(state.summary()))
     return 0
+
+
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def _detect_stream(a, obs, det) -> int:
+    """Samples from standard input, one line at a time; one JSON line per alarm the moment it happens
+    (the rising edge of a detection, of each sensor's isolation, each sensor's first invalid reading),
+    flushed at once; the summary at the end of the input, or when interrupted."""
+    dt = obs.meta.get("dt")
+    out = sys.stdout
+
+    def emit(obj):
+        out.write(json.dumps(obj) + "\n")
+        out.flush()
+    on = None
+    reader = None
+    was_det, was_iso = False, np.zeros(obs.system.n_y, bool)
+    try:
+        reader = LineReader("<stdin>", sys.stdin.readline(), obs.system.n_y, dt)
+        for text in sys.stdin:
+            got = reader.parse(text)
+            if got is None:
+                continue
+            t, y = got
+            if on is None:
+                if dt is None:
+                    raise CLIError("--model: the observer records no sample spacing (dt); a stream needs it")
+                on = det.online(dt)
+            try:
+                st = on.step(t, y)
+            except ValueError as e:
+                raise CLIError(f"INPUT: <stdin> line {reader.line}: {e}") from None
+            if st.invalid is not None:
+                for i in np.flatnonzero(st.invalid):
+                    if on.invalid_times.get(int(i) + 1) == t:
+                        emit({"event": "invalid", "t": t, "sensor": int(i) + 1})
+            if st.detected and not was_det:
+                emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(
+                    (st.r > det.tau) | (st.invalid if st.invalid is not None else False))]})
+            for i in np.flatnonzero(st.isolated & ~was_iso):
+                emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
+            was_det, was_iso = st.detected, st.isolated.copy()
+        emit({"event": "summary", **(on.summary() if on else {"samples": 0})})
+        return 0
+    except KeyboardInterrupt:
+        _final(emit, on, "interrupted")
+        return 130
+    except BrokenPipeError:
+        try:
+            sys.stdout = open(os.devnull, "w")   # the reader went away: the summary goes to standard error
+        finally:
+            print(json.dumps({"event": "summary", "stopped": "output closed", **(on.summary() if on else {})}),
+                  file=sys.stderr)
+        return 0
+
+
+def _final(emit, on, why):
+    try:
+        emit({"event": "summary", "stopped": why, **(on.summary() if on else {"samples": 0})})
+    except BrokenPipeError:
+        pass
 
 
 def _parse_fault(text: str) -> dict:
@@ -180,10 +305,17 @@ def cmd_simulate(a) -> int:
     except ValueError as e:
         raise CLIError(str(e)) from None
     n = obs.system.n_y
-    _atomic_csv(a.output, ["t"] + [f"y{i}" for i in range(1, n + 1)], np.column_stack([sim["t"], sim["y"]]),
-                "%.12g")
+    info = sys.stdout
+    header, rows = ["t"] + [f"y{i}" for i in range(1, n + 1)], np.column_stack([sim["t"], sim["y"]])
+    if str(a.output) == "-":           # to standard output, for a pipe: `simulate ... -o - | detect -`
+        sys.stdout.write(",".join(header) + "\n")
+        np.savetxt(sys.stdout, rows, delimiter=",", fmt="%.12g")
+        sys.stdout.flush()
+        info = sys.stderr
+    else:
+        _atomic_csv(a.output, header, rows, "%.12g")
     print(json.dumps({"output": str(a.output), "samples": int(sim["t"].size),
-                      "faults": [f.to_dict() for f in faults]}))
+                      "faults": [f.to_dict() for f in faults]}), file=info)
     return 0
 
 
@@ -204,8 +336,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="kkl-fdi", description="Sensor FDI with neural KKL observers")
     sub = ap.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("detect", help="residuals and FDI decisions for a CSV of measurements")
-    d.add_argument("input", type=Path)
-    d.add_argument("-o", "--output", type=Path, required=True)
+    d.add_argument("input", help="a CSV file, or - for a live stream on standard input")
+    d.add_argument("-o", "--output", type=Path, help="the per-sample CSV (files only)")
+    d.add_argument("--block", type=int, default=20000, help="samples decided at once (memory; any size "
+                   "gives the same decisions)")
     d.add_argument("--model", help="observer folder (default: the observer the book build trained)")
     d.add_argument("--detection", default="tau_empirical", help="τ key in thresholds_detection.json (tau_empirical, "
                    "tau_printed, tau)")
@@ -214,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="write an input CSV for a Fig. 2 case or a fault specification")
     s.add_argument("--case", help="a Fig. 2 case: a, b, c, d or e")
     s.add_argument("--fault", action="append", default=[], help="kind=...,sensor=...,onset=...,magnitude=...")
-    s.add_argument("-o", "--output", type=Path, required=True)
+    s.add_argument("-o", "--output", required=True, help="the CSV to write, or - for standard output")
     s.add_argument("--model")
     s.add_argument("--sigma", type=float, default=0.02, help="std of process and measurement noise")
     s.add_argument("--seed", type=int, default=0, help="noise seed and choice of initial condition")

@@ -4,10 +4,15 @@ r_i(t) = |y_i(t) − ŷ_i(t)| (eq. residual-i) and r̃_i(t_k) = |r_i(t_k) − r_
 (eq. inc_residual-i). A fault is *detected* at the first t ≥ t_start with r_i > τ_i for some i;
 sensor i is *isolated* at the first t ≥ t_start with r̃_i > r_Δ.
 
-Two forms give identical decisions: :meth:`Detector.run` (a whole record, vectorised) and
-:meth:`Detector.online` (one sample at a time). The online form inherits the observer's NaN policy:
-a missing entry is replaced by the last valid value of that sensor before it reaches the filter or
-the residual, so the state is never poisoned; such samples are flagged in ``OnlineStep.missing``.
+Three forms give identical decisions: :meth:`Detector.run` (a whole record, vectorised),
+:meth:`Detector.run_chunks` (a record of any length in blocks of samples, the filter state and the
+decisions carried from block to block, so memory stays bounded) and :meth:`Detector.online` (one
+sample at a time, for a live stream).
+
+Bad readings (:func:`kkl_fdi.observer.screen`) never reach the filter: each is replaced by the last
+valid reading of its sensor. A *missing* reading (NaN, an empty field) is counted and held, not an
+alarm. An *invalid* one (±inf, or beyond :data:`kkl_fdi.observer.INVALID_ABS`) is a fault of that
+sensor: detected and isolated at once, at that time, whatever the thresholds.
 """
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .bounds import differentiated, load_thresholds
+from .observer import screen, uniform_dt
 
 
 def residuals(obs, t, y) -> np.ndarray:
@@ -40,10 +46,16 @@ class FDIResult:
     t_start: float
     detection_time: float | None = None
     isolation_times: dict = field(default_factory=dict)
+    missing: np.ndarray | None = None      # (T, n_y) bool: NaN readings, held
+    invalid: np.ndarray | None = None      # (T, n_y) bool: ±inf or absurd readings, held and flagged
+    invalid_times: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
+        n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
         return {"detected_at": self.detection_time,
-                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())}}
+                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
+                "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
+                "samples_with_missing_readings": n_missing, "samples": int(np.asarray(self.t).size)}
 
 
 def _first(t, mask):
@@ -82,23 +94,101 @@ class Detector:
 
     # ------------------------------------------------------------------ whole record
     def run(self, t, y) -> FDIResult:
+        """Decisions on a whole record (T, n_y) in one block."""
+        state = self.state()
+        res = self.process(state, t, y)
+        res.detection_time, res.isolation_times = state.detection_time, dict(state.isolation_times)
+        res.invalid_times = dict(state.invalid_times)
+        return res
+
+    def state(self) -> StreamState:
+        """A fresh state for :meth:`process` (a stream that has not started)."""
+        return StreamState()
+
+    def run_chunks(self, blocks, state: StreamState | None = None):
+        """Decisions on a record given as consecutive blocks ``(t, y)``, yielding one :class:`FDIResult`
+        per block; the filter state, the last residual and the first alarm times go from block to block
+        (in ``state``), so the decisions are those of :meth:`run` on the whole record while memory holds
+        one block."""
+        state = self.state() if state is None else state
+        for t, y in blocks:
+            yield self.process(state, t, y)
+
+    def process(self, state: StreamState, t, y) -> FDIResult:
+        """One block of a stream (see :meth:`run_chunks`); updates ``state``."""
         t = np.asarray(t, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        est = self.obs.estimate(t, y)
-        r = np.abs(y - est.y_hat)
-        dt = float(t[1] - t[0])
-        dr = differentiated(r, dt)
+        obs = self.obs
+        if t.size == 0:
+            raise ValueError("t: empty block")
+        if state.t_last is None:
+            dt = uniform_dt(t) if t.size > 1 else None
+        else:
+            dt = state.dt
+            gap = t[0] - state.t_last
+            if not abs(gap - dt) <= 1e-4 * dt + 1e-12:
+                raise ValueError(f"t: block starts {gap:.6g} s after the previous one, not one sample spacing "
+                                 f"({dt:.6g} s)")
+            if t.size > 1 and abs(uniform_dt(t) - dt) > 1e-4 * dt:
+                raise ValueError("t: the sample spacing changed between blocks")
+        y_used, missing, invalid = screen(y, state.y_last)
+        if y_used.shape[-1] != obs.system.n_y:
+            raise ValueError(f"y: expected {obs.system.n_y} sensors, got {y_used.shape[-1]}")
+        design = obs.design
+        if state.z is None:
+            if dt is None:
+                raise ValueError("t: the first block needs at least 2 samples (the spacing comes from the data)")
+            z = design.filter(y_used, dt, z0="steady")
+        else:
+            z = design.filter(np.concatenate([state.y_last[None], y_used]), dt, z0=state.z)[1:]
+        y_hat = obs.system.h(obs.tstar(z))
+        r = np.abs(y_used - y_hat)
+        prev = np.concatenate([state.r_last[None], r]) if state.r_last is not None else r
+        dr = differentiated(prev, dt)[1:] if state.r_last is not None else differentiated(r, dt)
         live = t >= self.t_start - 1e-12
-        det = live & np.any(r > self.tau, axis=-1)
-        iso = live[:, None] & (dr > self.r_delta)
-        iso[0] = False
-        times = {i + 1: _first(t, iso[:, i]) for i in range(y.shape[-1]) if iso[:, i].any()}
-        return FDIResult(t, y, est.y_hat, r, dr, det, iso, self.tau, self.r_delta, self.t_start,
-                         _first(t, det), times)
+        det = (live & np.any(r > self.tau, axis=-1)) | invalid.any(axis=-1)
+        iso = (live[:, None] & (dr > self.r_delta)) | invalid
+        if state.r_last is None:
+            iso[0] = invalid[0]
+        if state.detection_time is None and det.any():
+            state.detection_time = float(t[np.argmax(det)])
+        for i in range(r.shape[-1]):
+            if i + 1 not in state.isolation_times and iso[:, i].any():
+                state.isolation_times[i + 1] = float(t[np.argmax(iso[:, i])])
+            if i + 1 not in state.invalid_times and invalid[:, i].any():
+                state.invalid_times[i + 1] = float(t[np.argmax(invalid[:, i])])
+        state.z, state.y_last, state.r_last, state.t_last, state.dt = z[-1].copy(), y_used[-1].copy(), r[-1], t[-1], dt
+        state.n_samples += t.size
+        state.n_missing += int(missing.any(axis=-1).sum())
+        return FDIResult(t, y_used, y_hat, r, dr, det, iso, self.tau, self.r_delta, self.t_start,
+                         _first(t, det), {i + 1: _first(t, iso[:, i]) for i in range(r.shape[-1]) if iso[:, i].any()},
+                         missing, invalid, {i + 1: _first(t, invalid[:, i]) for i in range(r.shape[-1])
+                                            if invalid[:, i].any()})
 
     # ------------------------------------------------------------------ online
     def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:
         return OnlineDetector(self, dt, nan_policy)
+
+
+@dataclass
+class StreamState:
+    """What a detector carries from one block of a stream to the next."""
+
+    z: np.ndarray | None = None
+    y_last: np.ndarray | None = None
+    r_last: np.ndarray | None = None
+    t_last: float | None = None
+    dt: float | None = None
+    detection_time: float | None = None
+    isolation_times: dict = field(default_factory=dict)
+    invalid_times: dict = field(default_factory=dict)
+    n_samples: int = 0
+    n_missing: int = 0
+
+    def summary(self) -> dict:
+        return {"detected_at": self.detection_time,
+                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
+                "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
+                "samples_with_missing_readings": self.n_missing, "samples": self.n_samples}
 
 
 @dataclass
@@ -108,43 +198,50 @@ class OnlineStep:
     detected: bool
     isolated: np.ndarray
     missing: bool
+    invalid: np.ndarray | None = None   # (n_y,) bool: the sensors whose reading was invalid
 
 
 class OnlineDetector:
-    """The detector one sample at a time; decisions equal :meth:`Detector.run` on finite data."""
+    """The detector one sample at a time; decisions equal :meth:`Detector.run` on the same record."""
 
     def __init__(self, det: Detector, dt: float, nan_policy: str = "hold"):
         self.det = det
         self.dt = float(dt)
         self.obs = det.obs.online(dt, nan_policy=nan_policy)
         self.r_prev = None
-        self.k = 0
-        self.t0 = None
         self.detection_time = None
         self.isolation_times: dict[int, float] = {}
+        self.invalid_times: dict[int, float] = {}
+        self.n_samples = 0
+        self.n_missing = 0
 
     def step(self, t_k: float, y_k) -> OnlineStep:
         n_before = self.obs.n_nan
         _, y_hat = self.obs.step(y_k)
-        y_used = self.obs.y_prev  # the sample as it entered the filter (held where missing)
-        missing = self.obs.n_nan > n_before
+        y_used = self.obs.y_prev  # the sample as it entered the filter (held where missing or invalid)
+        miss, inv = self.obs.last_flags
+        missing = bool(self.obs.n_nan > n_before and miss.any())
         r = np.abs(y_used - y_hat)
         dr = np.zeros_like(r) if self.r_prev is None else np.abs(r - self.r_prev) / self.dt
         live = t_k >= self.det.t_start - 1e-12
-        detected = bool(live and (r > self.det.tau).any())
-        isolated = (dr > self.det.r_delta) & live & (self.r_prev is not None)
+        detected = bool((live and (r > self.det.tau).any()) or inv.any())
+        isolated = ((dr > self.det.r_delta) & live & (self.r_prev is not None)) | inv
         if detected and self.detection_time is None:
             self.detection_time = float(t_k)
-        if isolated.any():
-            for i in np.flatnonzero(isolated):
-                self.isolation_times.setdefault(int(i) + 1, float(t_k))
+        for i in np.flatnonzero(isolated):
+            self.isolation_times.setdefault(int(i) + 1, float(t_k))
+        for i in np.flatnonzero(inv):
+            self.invalid_times.setdefault(int(i) + 1, float(t_k))
         self.r_prev = r
-        self.k += 1
-        return OnlineStep(r, dr, detected, isolated, missing)
+        self.n_samples += 1
+        self.n_missing += int(missing)
+        return OnlineStep(r, dr, detected, isolated, missing, inv)
 
     def summary(self) -> dict:
         return {"detected_at": self.detection_time,
-                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())}}
+                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
+                "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
+                "samples_with_missing_readings": self.n_missing, "samples": self.n_samples}
 
 
 def score_case(res: FDIResult, onsets: dict, window: float = 0.1) -> dict:

@@ -20,6 +20,41 @@ from .models import VARIANTS, build_maps
 from .utils import time_steps, wrap
 
 NAN_POLICIES = ("hold", "skip")
+#: A reading of larger magnitude than this, or ±inf, is *invalid*: a sentinel value, a bit flip, an
+#: overflow, never a measurement of this book's systems (a phase drifting at 1 rad/s reaches it after
+#: 30 000 years; float64 still resolves 0.1 mrad there). It never enters the filter.
+INVALID_ABS = 1e12
+
+
+def screen(y, last=None):
+    """(y_used, missing, invalid) for a record y (T, n_y) of raw readings.
+
+    ``missing`` marks NaN (an empty field, a dropped sample), ``invalid`` marks ±inf and readings beyond
+    :data:`INVALID_ABS`. Both are replaced in ``y_used`` by the last valid reading of the same sensor
+    (zero-order hold), so neither ever reaches the filter state. ``last`` is the reading used just
+    before this block (a stream goes on from it); without it, a sensor whose first reading is bad has
+    nothing to hold and ``ValueError`` names it.
+    """
+    y = np.array(y, dtype=np.float64)
+    if y.ndim != 2:
+        raise ValueError(f"y: expected (T, n_y) readings, got shape {y.shape}")
+    missing = np.isnan(y)
+    invalid = ~missing & ~(np.abs(y) <= INVALID_ABS)
+    bad = missing | invalid
+    if not bad.any():
+        return y, missing, invalid
+    T = y.shape[0]
+    idx = np.where(bad, -1, np.arange(T)[:, None])
+    idx = np.maximum.accumulate(idx, axis=0)
+    held = np.take_along_axis(y, np.maximum(idx, 0), axis=0)
+    none = idx < 0
+    if none.any():
+        if last is None:
+            k, i = np.argwhere(none)[0]
+            raise ValueError(f"y: sensor {i + 1} has no valid reading to hold at sample {k + 1} (the first "
+                             "reading of every sensor must be a valid number)")
+        held = np.where(none, np.broadcast_to(np.asarray(last, dtype=np.float64), y.shape), held)
+    return held, missing, invalid
 
 
 def uniform_dt(t, rtol: float = 1e-4) -> float:
@@ -193,16 +228,20 @@ class OnlineObserver:
         self.z = None
         self.y_prev = None
         self.n_nan = 0
+        self.last_flags = (None, None)
 
     def _clean(self, y):
-        y = np.array(y, dtype=np.float64)
-        if not np.isfinite(y).all():
-            bad = ~np.isfinite(y)
+        """The sample as it enters the filter, and (missing, invalid) flags per sensor (see :func:`screen`);
+        with ``nan_policy='skip'`` a sample with any bad entry is replaced whole by the previous one."""
+        y = np.array(y, dtype=np.float64).reshape(1, -1)
+        used, missing, invalid = screen(y, self.y_prev)
+        bad = missing[0] | invalid[0]
+        if bad.any():
             self.n_nan += 1
-            if self.y_prev is None:
-                raise ValueError("y: the first sample must be finite to start the observer")
-            y = self.y_prev.copy() if self.nan_policy == "skip" else np.where(bad, self.y_prev, y)
-        return y
+            if self.nan_policy == "skip":
+                used = self.y_prev[None].copy()
+        self.last_flags = (missing[0], invalid[0])
+        return used[0]
 
     def step(self, y):
         y = self._clean(y)
