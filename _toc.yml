@@ -29,6 +29,7 @@ parts:
           - file: notebooks/08_bank
           - file: notebooks/09_benchmark_sigma_0.02
           - file: notebooks/09_benchmark_sigma_0.01
+          - file: notebooks/10_long_horizon
       - file: book/systems
         sections:
           - file: notebooks/sys_kuramoto6_01_model

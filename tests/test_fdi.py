@@ -323,14 +323,21 @@ def test_cli_stream_interrupted_prints_what_it_saw(model, tmp_path, capsys):
     lines = src.read_text().splitlines()
     p = subprocess.Popen([sys.executable, "-m", "kkl_fdi.cli", "detect", "-", "--model", str(path)],
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    p.stdin.write("\n".join(lines[:201]) + "\n")
+    p.stdin.write("\n".join(lines[:301]) + "\n")   # 300 samples, past the onset at 2 s
     p.stdin.flush()
-    time.sleep(3.0)                           # it has read them; the stream stays open, as a live one does
+    import select
+    first = ""
+    t0 = time.monotonic()
+    while '"detected"' not in first and time.monotonic() - t0 < 120:   # it has read up to the fault
+        if select.select([p.stdout], [], [], 1.0)[0]:
+            first = p.stdout.readline()
+    assert '"detected"' in first, "no detection event"
+    time.sleep(0.5)                           # it has read the rest; the stream stays open, as a live one does
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=30)
     assert p.returncode == 130, err
     last = json.loads(out.splitlines()[-1])
-    assert last["event"] == "summary" and last["stopped"] == "interrupted" and last["samples"] == 200
+    assert last["event"] == "summary" and last["stopped"] == "interrupted" and last["samples"] == 300
 
 
 def test_cli_simulate_into_a_pipe_to_detect(model, tmp_path):
@@ -348,3 +355,92 @@ def test_cli_simulate_into_a_pipe_to_detect(model, tmp_path):
     events = [json.loads(x) for x in det.stdout.splitlines()]
     assert events[-1]["event"] == "summary" and events[-1]["samples"] == 667
     assert any(e["event"] == "detected" for e in events)
+
+
+# ------------------------------------------------------------------------------ long runs (notebook 10)
+def _tiny_long_spec():
+    from kkl_fdi.longrun import LongRunSpec
+    return LongRunSpec(hours_calib=90 / 3600, calib_record_hours=45 / 3600, hours_eval=60 / 3600,
+                       record_hours=60 / 3600, block_s=20.0, max_s=1.0, gumbel_s=5.0).validate()
+
+
+def test_long_run_in_blocks_keeps_the_maxima_of_a_whole_record_run(model):
+    """run_part decides its records block by block; its per-second maxima are those of one whole-record
+    run of the same record, and its error is that of the observer on it."""
+    from kkl_fdi import longrun as L
+    from kkl_fdi.utils import wrap
+    _, obs = model
+    spec, dt = _tiny_long_spec(), obs.meta["dt"]
+    part = L.run_part(obs, spec, "eval", dt)
+    blocks = list(L.simulate_blocks(obs.system, spec, "eval", dt))
+    t = np.concatenate([b[0] for b in blocks])
+    x = np.concatenate([b[1] for b in blocks], axis=1)[0]
+    y = np.concatenate([b[2] for b in blocks], axis=1)[0]
+    whole = Detector(obs, np.inf, np.inf, spec.t_start).run(t, y)
+    g = L.grid(spec, dt, "eval")
+    n = (t.size // g["n_bin"]) * g["n_bin"]
+    r = np.where((t >= spec.t_start)[:, None], whole.r, 0.0)[:n]
+    want = r.reshape(-1, g["n_bin"], 5).max(1)
+    np.testing.assert_allclose(part["r_max"][0], want, rtol=1e-5, atol=1e-6)
+    assert part["r_max"].shape == (1, n // g["n_bin"], 5) and part["t_bin"][-1] == pytest.approx(t[n - 1])
+    un = [j for j in range(10) if j not in obs.system.measured]
+    S = g["n_block"]
+    e = wrap(whole.x_hat[1:S + 1, un] - x[1:S + 1, un])  # the second block's error (block 0 has t = 0 too)
+    e2 = wrap(whole.x_hat[S + 1:2 * S + 1, un] - x[S + 1:2 * S + 1, un])
+    assert part["err_rmse"][0, 1] == pytest.approx(float(np.sqrt(np.mean(e2 ** 2))), rel=1e-6)
+    assert np.isfinite(e).all()
+
+
+@pytest.fixture(scope="module")
+def daily_model(model, tmp_path_factory):
+    """A copy of the model with a long-run calibration (the whole of notebook 10's computation, tiny)."""
+    import shutil
+
+    from kkl_fdi import longrun as L
+    path, obs = model
+    root = tmp_path_factory.mktemp("long")
+    d = root / "obs"
+    shutil.copytree(path, d)
+    summ, ev, dec = L.obtain(root, obs, d, _tiny_long_spec(), cost_seeds=1, cost_fault_free=2)
+    return d, obs, summ, dec
+
+
+def test_long_run_study_saves_calibrations_with_their_target_and_rate(daily_model):
+    from kkl_fdi.bounds import load_thresholds
+    d, obs, summ, dec = daily_model
+    vals = load_thresholds(d, "daily")
+    assert vals["default"] == "1"
+    assert sorted(c["false_alarms_per_day"] for c in vals["calibrations"].values()) == [0.1, 1.0, 10.0]
+    c1, c01 = vals["calibrations"]["1"], vals["calibrations"]["0.1"]
+    assert all(a < b for a, b in zip(c1["tau"], c01["tau"])) and c1["r_delta"] < c01["r_delta"]
+    assert c1["validation_hours"] == pytest.approx(summ["eval_hours"]) and c1["measured_per_day_95ci"][1] > 0
+    # the cost table ran every setting on the same records
+    assert dec.groupby("method")["run"].apply(lambda r: tuple(sorted(r))).nunique() == 1
+    assert len(dec["method"].unique()) == 4
+
+
+def test_cli_false_alarms_per_day_picks_a_calibration_or_refuses(daily_model, model, tmp_path, capsys):
+    d, obs, summ, _ = daily_model
+    src = tmp_path / "in.csv"
+    assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=3", "-o", str(src),
+                 "--model", str(d), "--t-end", "8", "--sigma", "0"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "o.csv"
+    assert main(["detect", str(src), "-o", str(out), "--model", str(d)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["thresholds"].startswith("long-run: 1 false alarm(s) per day")
+    assert main(["detect", str(src), "-o", str(out), "--model", str(d), "--false-alarms-per-day", "0.1"]) == 0
+    assert json.loads(capsys.readouterr().out)["thresholds"].startswith("long-run: 0.1 false alarm")
+    assert main(["detect", str(src), "-o", str(out), "--model", str(d), "--detection", "tau_empirical"]) == 0
+    assert json.loads(capsys.readouterr().out)["thresholds"] == "30-s runs: tau_empirical, r_delta"
+    out.unlink()
+    for argv, msg in ((["--false-alarms-per-day", "3"], "saved: 0.1, 1, 10"),
+                      (["--false-alarms-per-day", "1", "--detection", "tau"], "not both"),
+                      (["--false-alarms-per-day", "-1"], "must be a number > 0")):
+        assert main(["detect", str(src), "-o", str(out), "--model", str(d)] + argv) == 2
+        err = capsys.readouterr().err
+        assert msg in err and err.count("\n") == 1 and "--false-alarms-per-day" in err
+        assert not out.exists()
+    path, _ = model   # no long-run calibration there: refused with the list it has (none)
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--false-alarms-per-day", "1"]) == 2
+    assert "saved: none" in capsys.readouterr().err and not out.exists()

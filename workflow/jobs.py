@@ -53,7 +53,7 @@ class RunFileError(ValueError):
 class Job:
     name: str                       # unique; a notebook job's name is its page name
     kind: str                       # notebook | setup | data | train | train_bank | bench_calib | bench_chunk
-    #                                 | bench_gather
+    #                                 | bench_gather | long_part | long_gather
     chain: str                      # "main" or the name of a further system
     artifacts: str                  # the chain's artefact folder, relative to the repository
     params: dict                    # papermill parameters (notebook) or the job's own arguments
@@ -185,6 +185,8 @@ def job_table(profile=None) -> dict:
             "08_bank": {},
             "09_benchmark": [(r["name"], r.get("parameters"), r["title"], "benchmark_runs.yml") for r in benches]}
     for job, where in chain_jobs("main", ART, None, None, main, prof, extra_pages=("07_fig2",)):
+        add(job, where)
+    for job, where in longrun_jobs(ART, prof):
         add(job, where)
     for k, ch in enumerate(_read_runs("systems.yml")):
         where = f"systems.yml entry {k + 1} ({ch['name']})"
@@ -330,6 +332,43 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         yield nb("09_benchmark", name, params, title, setup + obs + bank + gathered, []), where
 
 
+def longrun_jobs(A: str, prof: dict):
+    """The long-run study of the main chain (notebook 10): the calibration and the validation records as
+    two jobs side by side, their gathering (thresholds_daily.json, the false-alarm counts, the cost in
+    the benchmark's records) and the page. It runs for the geometry observer of a phase network (the
+    last variant that applies), the one a fresh build makes the default."""
+    from kkl_fdi.design import variants_for
+    where = "main chain: 10_long_horizon"
+    system = _system_of(_merge(prof, "01_model", {}))
+    variant = variants_for(system)[-1]
+    p10 = {**notebook_parameters("10_long_horizon"), **_merge(prof, "10_long_horizon", {})}
+    lp = {k: p10[k] for k in LONG_KEYS}
+    setup, obs = [f"{A}/setup.json"], observer_files(A, variant)
+    short = [f"{A}/observers/{variant}/thresholds_{s}.json" for s in ("detection", "isolation")]
+    parts = []
+    from kkl_fdi.longrun import LongRunSpec
+    spec = LongRunSpec.from_parameters(lp)
+    for part in ("calib", "eval"):
+        files = [f"{A}/longrun/{part}.npz", f"{A}/longrun/{part}.json"]
+        parts += files
+        hours = spec.hours_calib if part == "calib" else spec.hours_eval
+        yield Job(name=f"long_main_{part}", kind="long_part", chain="main", artifacts=A,
+                  params={**lp, "part": part, "variant": variant}, reads=setup + obs, writes=files,
+                  records=int(round(hours * 3600 * 133))), where
+    gathered = [f"{A}/observers/{variant}/thresholds_daily.json", f"{A}/longrun/summary.json",
+                f"{A}/longrun/cost.csv.gz"]
+    yield Job(name="long_main_gather", kind="long_gather", chain="main", artifacts=A,
+              params={**lp, "variant": variant, **{k: p10[k] for k in COST_KEYS}},
+              reads=setup + obs + short + parts, writes=gathered), where
+    yield Job(name="10_long_horizon", kind="notebook", chain="main", artifacts=A, notebook="10_long_horizon",
+              params=_merge(prof, "10_long_horizon", {"variant": variant}), title=None,
+              reads=setup + obs + short + parts + gathered, writes=[]), where
+
+
+#: Parameters of notebook 10 that decide the long-run records and calibration, and its cost table.
+LONG_KEYS = ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record_hours", "block_s", "max_s",
+             "gumbel_s", "t_start", "targets_per_day", "default_per_day", "seed")
+COST_KEYS = ("cost_seeds", "cost_fault_free")
 #: Parameters of notebook 01 that decide setup.json, and of notebook 02 that decide the datasets
 #: (kkl_fdi.pipeline.SETUP_KEYS, DATA_KEYS).
 SETUP_KEYS = ("system_config", "form", "n_nodes", "measured", "random_seed", "lambda_range")
@@ -421,6 +460,10 @@ def estimate_seconds(job: Job) -> float:
         return 5 + 0.015 * p["epochs"] * p["max_samples"] / 1000 * p["hidden"] / 250
     if job.kind in ("bench_calib", "bench_chunk"):
         return 3 + 0.13 * job.records
+    if job.kind == "long_part":            # records = samples: simulation and detection, ~10 µs each
+        return 3 + 1e-5 * job.records
+    if job.kind == "long_gather":
+        return 5 + 0.02 * p["cost_seeds"] * 65 + 0.02 * p["cost_fault_free"]
     return 3
 
 
@@ -451,6 +494,8 @@ SCRIPT_MODULES = {  # what each kind of script job imports (kkl_fdi modules), be
     "bench_calib": ["pipeline", "benchmark", "bank", "ukf"],
     "bench_chunk": ["pipeline", "benchmark", "bank", "ukf"],
     "bench_gather": ["benchmark"],
+    "long_part": ["pipeline", "longrun"],
+    "long_gather": ["pipeline", "longrun", "benchmark"],
 }
 
 

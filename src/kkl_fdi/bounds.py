@@ -134,7 +134,8 @@ def smooth(r: np.ndarray, dt: float, tau_f: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- thresholds artefact
-SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb"}
+SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb",
+            "daily": "notebooks/10_long_horizon.ipynb"}
 
 
 def thresholds_path(directory, section: str) -> Path:

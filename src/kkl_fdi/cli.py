@@ -64,18 +64,53 @@ def _atomic_csv(path: Path, header, rows: np.ndarray, fmt) -> None:
 
 
 def _detector(a):
-    from .bounds import thresholds_path
+    """The observer and the detector that ``detect`` uses: the long-run calibration of the observer's folder
+    (``thresholds_daily.json``, notebook 10) for ``--false-alarms-per-day`` or by default, else the 30-s
+    calibration of notebooks 04 and 05 (``--detection``/``--isolation`` pick its keys)."""
+    import math
+
+    from .bounds import load_thresholds, thresholds_path
     from .fdi import Detector
     model = _model_dir(a.model)
     obs = _load(model)
+    explicit = a.detection is not None or a.isolation is not None
+    daily = thresholds_path(model, "daily")
+    per_day = a.false_alarms_per_day
+    if per_day is not None:
+        if explicit:
+            raise CLIError("--false-alarms-per-day: give it or --detection/--isolation, not both")
+        if not (math.isfinite(per_day) and per_day > 0):
+            raise CLIError(f"--false-alarms-per-day: must be a number > 0, got {per_day}")
+        if not daily.exists():
+            raise CLIError(f"--false-alarms-per-day: {model} has no long-run calibration ({daily.name}; saved: "
+                           "none); run notebooks/10_long_horizon.ipynb for this observer")
+    if not explicit and daily.exists():
+        from .longrun import pick
+        try:
+            vals = load_thresholds(model, "daily")
+            _, cal = pick(vals, per_day)
+        except ValueError as e:
+            raise CLIError(str(e)) from None
+        t_start = 1.0
+        if thresholds_path(model, "isolation").exists():
+            t_start = load_thresholds(model, "isolation").get("t_c", 1.0)
+        det = Detector(obs, cal["tau"], cal["r_delta"], t_start)
+        lo, hi = cal["measured_per_day_95ci"]
+        det.calibration = (f"long-run: {cal['false_alarms_per_day']:g} false alarm(s) per day (measured "
+                           f"{cal['measured_per_day']:.3g}, 95 % CI [{lo:.3g}, {hi:.3g}], over "
+                           f"{cal['validation_hours']:.3g} h)")
+        return obs, det
     for section, nb in (("detection", "04_bounds"), ("isolation", "05_isolation")):
         if not thresholds_path(model, section).exists():
             raise CLIError(f"--model: {model} has no {thresholds_path(model, section).name}; run "
                            f"notebooks/{nb}.ipynb for it")
+    dkey, ikey = a.detection or "tau_empirical", a.isolation or "r_delta"
     try:
-        return obs, Detector.from_thresholds(obs, model, a.detection, a.isolation)
+        det = Detector.from_thresholds(obs, model, dkey, ikey)
     except (ValueError, FileNotFoundError) as e:
         raise CLIError(str(e)) from None
+    det.calibration = f"30-s runs: {dkey}, {ikey}"
+    return obs, det
 
 
 def _number(name, text, where):
@@ -189,7 +224,7 @@ def cmd_detect(a) -> int:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    print(json.dumps(state.summary()))
+    print(json.dumps({**state.summary(), "thresholds": det.calibration}))
     return 0
 
 
@@ -237,7 +272,7 @@ def _detect_stream(a, obs, det) -> int:
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
-        emit({"event": "summary", **(on.summary() if on else {"samples": 0})})
+        emit({"event": "summary", **(on.summary() if on else {"samples": 0}), "thresholds": det.calibration})
         return 0
     except KeyboardInterrupt:
         _final(emit, on, "interrupted")
@@ -341,9 +376,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--block", type=int, default=20000, help="samples decided at once (memory; any size "
                    "gives the same decisions)")
     d.add_argument("--model", help="observer folder (default: the observer the book build trained)")
-    d.add_argument("--detection", default="tau_empirical", help="τ key in thresholds_detection.json (tau_empirical, "
-                   "tau_printed, tau)")
-    d.add_argument("--isolation", default="r_delta", help="r_Δ key (r_delta = the default rule, r_delta_paper, …)")
+    d.add_argument("--false-alarms-per-day", type=float, help="pick the long-run calibration for this many false "
+                   "alarms per day (thresholds_daily.json); without it, the default long-run calibration is used "
+                   "when there is one, else the 30-s thresholds")
+    d.add_argument("--detection", help="use the 30-s calibration, with this τ key of thresholds_detection.json "
+                   "(tau_empirical [default], tau_printed, tau)")
+    d.add_argument("--isolation", help="use the 30-s calibration, with this r_Δ key (r_delta [default], "
+                   "r_delta_paper, …)")
     d.set_defaults(fn=cmd_detect)
     s = sub.add_parser("simulate", help="write an input CSV for a Fig. 2 case or a fault specification")
     s.add_argument("--case", help="a Fig. 2 case: a, b, c, d or e")

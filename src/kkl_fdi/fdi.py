@@ -49,6 +49,7 @@ class FDIResult:
     missing: np.ndarray | None = None      # (T, n_y) bool: NaN readings, held
     invalid: np.ndarray | None = None      # (T, n_y) bool: ±inf or absurd readings, held and flagged
     invalid_times: dict = field(default_factory=dict)
+    x_hat: np.ndarray | None = None        # (T, n_x): the state estimate behind ŷ
 
     def summary(self) -> dict:
         n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
@@ -75,6 +76,7 @@ class Detector:
         if not t_start >= 0:
             raise ValueError(f"t_start: must be ≥ 0, got {t_start}")
         self.obs, self.tau, self.r_delta, self.t_start = obs, tau, float(r_delta), float(t_start)
+        self.calibration = "given thresholds"   # what the thresholds were calibrated for (set by their loader)
 
     @classmethod
     def from_thresholds(cls, obs, directory, detection: str = "tau_empirical", isolation: str = "r_delta",
@@ -90,7 +92,9 @@ class Detector:
             have = sorted(k for k in iso if k.startswith("r_delta"))
             raise ValueError(f"isolation: unknown threshold {isolation!r}; have {have}")
         ts = iso.get("t_c", 1.0) if t_start is None else t_start
-        return cls(obs, det[detection], iso[isolation], ts)
+        out = cls(obs, det[detection], iso[isolation], ts)
+        out.calibration = f"30-s runs: {detection}, {isolation}"
+        return out
 
     # ------------------------------------------------------------------ whole record
     def run(self, t, y) -> FDIResult:
@@ -140,7 +144,8 @@ class Detector:
             z = design.filter(y_used, dt, z0="steady")
         else:
             z = design.filter(np.concatenate([state.y_last[None], y_used]), dt, z0=state.z)[1:]
-        y_hat = obs.system.h(obs.tstar(z))
+        x_hat = obs.tstar(z)
+        y_hat = obs.system.h(x_hat)
         r = np.abs(y_used - y_hat)
         prev = np.concatenate([state.r_last[None], r]) if state.r_last is not None else r
         dr = differentiated(prev, dt)[1:] if state.r_last is not None else differentiated(r, dt)
@@ -162,7 +167,7 @@ class Detector:
         return FDIResult(t, y_used, y_hat, r, dr, det, iso, self.tau, self.r_delta, self.t_start,
                          _first(t, det), {i + 1: _first(t, iso[:, i]) for i in range(r.shape[-1]) if iso[:, i].any()},
                          missing, invalid, {i + 1: _first(t, invalid[:, i]) for i in range(r.shape[-1])
-                                            if invalid[:, i].any()})
+                                            if invalid[:, i].any()}, x_hat)
 
     # ------------------------------------------------------------------ online
     def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:

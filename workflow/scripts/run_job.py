@@ -169,8 +169,32 @@ def run_bench_gather(job: J.Job, log) -> None:
     bm.save_results(bm.gather(spec, n_y, cal, parts, cal["dt"]), A / "benchmark", job.params["label"])
 
 
+def run_long_part(job: J.Job, log) -> None:
+    from kkl_fdi import longrun as L
+    from kkl_fdi import pipeline
+    A = ROOT / job.artifacts
+    obs = pipeline.load_observer(job.params["variant"], A)
+    spec = L.LongRunSpec.from_parameters(job.params)
+    part = L.run_part(obs, spec, job.params["part"], obs.meta["dt"])
+    L.save_part(part, L.part_stem(A, job.params["part"]), spec, obs.config())
+    t = part["timing"]
+    print(f"{job.params['part']}: {t['records']} records of {t['record_s'] / 3600:.2f} h, {t['samples']} samples; "
+          f"simulation {t['simulate']:.1f} s, detection {t['detect']:.1f} s", file=log)
+
+
+def run_long_gather(job: J.Job, log) -> None:
+    from kkl_fdi import longrun as L
+    from kkl_fdi import pipeline
+    A = ROOT / job.artifacts
+    obs = pipeline.load_observer(job.params["variant"], A)
+    spec = L.LongRunSpec.from_parameters(job.params)
+    L.gather(A, obs, pipeline.observer_dir(job.params["variant"], A), spec, job.params["cost_seeds"],
+             job.params["cost_fault_free"])
+
+
 RUN = {"notebook": run_notebook, "setup": run_setup, "data": run_data, "train": run_train, "train_bank": run_train_bank,
-       "bench_calib": run_bench_calib, "bench_chunk": run_bench_chunk, "bench_gather": run_bench_gather}
+       "bench_calib": run_bench_calib, "bench_chunk": run_bench_chunk, "bench_gather": run_bench_gather,
+       "long_part": run_long_part, "long_gather": run_long_gather}
 
 
 def main(argv=None) -> int:

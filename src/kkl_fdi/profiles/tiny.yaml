@@ -50,3 +50,11 @@
   t_end: 8.0
   onset_range: [2.0, 3.0]
   window: 5.0
+10_long_horizon:
+  hours_calib: 0.04
+  hours_eval: 0.04
+  record_hours: 0.02
+  calib_record_hours: 0.02
+  block_s: 20.0
+  cost_seeds: 1
+  cost_fault_free: 10

@@ -1,0 +1,454 @@
+"""Long fault-free operation: thresholds for a stated number of false alarms per day, and the
+observer after hours of phase drift.
+
+The thresholds of Sec. III-B/C (τ_i of eq. (taui), r_Δ of eq. (empirical_threshold)) and their
+empirical versions are calibrated on 30-s runs: a false-alarm rate of a few percent per 30-s run is
+dozens of alarms per day. This module simulates fault-free operation as long records (hours each, the
+phases drifting as they do), runs the detector over them block by block (:meth:`kkl_fdi.fdi.Detector.process`,
+memory bounded) and keeps the running maxima of r_i and r̃_i at a resolution of about a second.
+
+* **Calibration** (:func:`calibrate`): per sensor, the maxima of r_i over blocks of ``gumbel_s`` seconds are
+  fitted by a Gumbel law (the extreme-value limit of block maxima of light-tailed noise; Coles, *An
+  Introduction to Statistical Modeling of Extreme Values*, 2001, ch. 3). The threshold is the block-maximum
+  quantile exceeded on average ``R·gumbel_s/86 400`` times per block, R the sensor's share of the target
+  rate: half of the target goes to detection (split evenly over the sensors), half to isolation (one
+  r_Δ, fitted on the block maxima of max_i r̃_i).
+* **Validation** (:func:`count_events`): on records of independent seeds, every maximal run of seconds in
+  which a threshold is exceeded is one false alarm. The rate per hour carries an exact (Garwood) 95 %
+  Poisson interval.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .data import lhs
+from .simulate import rk4
+from .utils import wrap
+
+#: Seeds of the long records are offset by this, away from the datasets, the Fig. 2 cases and the
+#: benchmark (50 000).
+SEED_OFFSET = 70_000
+DAY_S = 86_400.0
+PARTS = {"calib": 1, "eval": 2}
+
+
+@dataclass
+class LongRunSpec:
+    """Sizes and targets of the long-run study (every field is a parameter of notebook 10)."""
+
+    sigma: float = 0.02                 # process and measurement noise, as in the benchmark
+    hours_calib: float = 6.0            # fault-free hours for the calibration (all records together)
+    hours_eval: float = 24.0            # fault-free hours for the validation (independent seeds)
+    record_hours: float = 2.0           # validation records last about this long (the phases drift for hours)
+    calib_record_hours: float = 1.0     # calibration records likewise
+    block_s: float = 60.0               # samples decided at once (memory) and the error resolution
+    max_s: float = 1.0                  # resolution of the stored running maxima
+    gumbel_s: float = 10.0              # block length of the extreme-value fit
+    t_start: float = 1.0                # decisions start here (the filter transient is over)
+    targets_per_day: list = field(default_factory=lambda: [10.0, 1.0, 0.1])
+    default_per_day: float = 1.0        # the calibration `kkl-fdi detect` uses unless told otherwise
+    seed: int = 0
+
+    def validate(self) -> LongRunSpec:
+        for name in ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record_hours", "block_s", "max_s",
+                     "gumbel_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if not self.max_s <= self.gumbel_s <= self.block_s:
+            raise ValueError(f"gumbel_s: need max_s ≤ gumbel_s ≤ block_s, got {self.max_s}, {self.gumbel_s}, "
+                             f"{self.block_s}")
+        if not 0 <= self.t_start < self.gumbel_s:
+            raise ValueError(f"t_start: must lie in [0, gumbel_s), got {self.t_start}")
+        if not self.targets_per_day or any(not (math.isfinite(x) and x > 0) for x in self.targets_per_day):
+            raise ValueError(f"targets_per_day: need positive false-alarm rates, got {self.targets_per_day}")
+        if not any(math.isclose(self.default_per_day, x) for x in self.targets_per_day):
+            raise ValueError(f"default_per_day: {self.default_per_day} is not one of targets_per_day "
+                             f"{self.targets_per_day}")
+        return self
+
+    def records(self, part: str) -> tuple[int, float]:
+        """(number of records, seconds per record) of a part ('calib' or 'eval')."""
+        hours = {"calib": self.hours_calib, "eval": self.hours_eval}[part]
+        per = {"calib": self.calib_record_hours, "eval": self.record_hours}[part]
+        n = max(1, math.ceil(hours / per - 1e-9))
+        return n, hours * 3600.0 / n
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_parameters(cls, params: dict) -> LongRunSpec:
+        keys = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in params.items() if k in keys and v is not None}).validate()
+
+
+def grid(spec: LongRunSpec, dt: float, part: str) -> dict:
+    """Sample counts of a part: per maximum bin, per block (a whole number of bins), per record."""
+    n_bin = max(1, int(round(spec.max_s / dt)))
+    n_block = n_bin * max(1, int(round(spec.block_s / (n_bin * dt))))
+    n_rec, rec_s = spec.records(part)
+    n_blocks = max(1, int(math.ceil(rec_s / (n_block * dt) - 1e-9)))
+    return {"n_bin": n_bin, "n_block": n_block, "n_records": n_rec, "n_blocks": n_blocks,
+            "n_samples": n_blocks * n_block, "bin_s": n_bin * dt, "block_s": n_block * dt}
+
+
+def simulate_blocks(system, spec: LongRunSpec, part: str, dt: float):
+    """Fault-free records of a part, block by block: yields (t (S,), x (B, S, n_x), y (B, S, n_y)).
+
+    Record b starts from point b of a Latin hypercube over the system's box; its process noise (σ_w = σ,
+    held over each step as in :func:`kkl_fdi.simulate.rk4`) and measurement noise come from seeds of
+    its own, so a record does not depend on how many others are simulated beside it."""
+    g = grid(spec, dt, part)
+    B, S = g["n_records"], g["n_block"]
+    base = SEED_OFFSET + 1000 * PARTS[part] + 97 * int(spec.seed)
+    x = lhs(B, system.box, system.n_x, base)
+    proc = [np.random.default_rng([base, b, 1]) for b in range(B)]
+    meas = [np.random.default_rng([base, b, 2]) for b in range(B)]
+    y0 = system.h(x) + spec.sigma * np.stack([m.standard_normal(system.n_y) for m in meas])
+    for k in range(g["n_blocks"]):
+        # block k holds samples k·S+1 … (k+1)·S; sample 0 (t = 0) leads block 0
+        t = dt * np.arange(k * S, (k + 1) * S + 1)
+        w = np.stack([spec.sigma * p.standard_normal((S, system.n_x)) for p in proc])
+        xs = rk4(system, x, t, sigma_w=spec.sigma, noise=w)
+        x = xs[:, -1]
+        v = np.stack([m.standard_normal((S, system.n_y)) for m in meas])
+        y = system.h(xs[:, 1:]) + spec.sigma * v
+        if k == 0:
+            yield t, xs, np.concatenate([y0[:, None], y], axis=1)
+        else:
+            yield t[1:], xs[:, 1:], y
+
+
+def _bin_max(a: np.ndarray, n_bin: int) -> np.ndarray:
+    """Maxima of (T, n) over consecutive bins of ``n_bin`` samples (T a multiple of n_bin)."""
+    return a.reshape(-1, n_bin, a.shape[-1]).max(axis=1)
+
+
+def run_part(obs, spec: LongRunSpec, part: str, dt: float, progress=None) -> dict:
+    """Run the observer and the residual evaluation over the fault-free records of ``part``.
+
+    Returns per record: ``r_max``, ``dr_max`` (B, bins, n_y), the maxima of r_i and r̃_i in each bin of
+    about ``max_s`` seconds (0 before t_start); ``err_rmse``, ``err_max`` (B, blocks), the wrapped
+    estimation error of the unmeasured states in each block (phases on the circle); ``drift`` (B,
+    blocks), the mean of the unwrapped phases at the block's end; ``t_bin``, ``t_block`` (end times);
+    and the timing (simulation, detection, samples)."""
+    from .fdi import Detector
+    spec.validate()
+    system = obs.system
+    g = grid(spec, dt, part)
+    B, n_bin = g["n_records"], g["n_bin"]
+    det = Detector(obs, tau=np.inf, r_delta=np.inf, t_start=spec.t_start)
+    states = [det.state() for _ in range(B)]
+    un = [j for j in range(system.n_x) if j not in system.measured]
+    r_max, dr_max, e_rmse, e_max, drift = [], [], [], [], []
+    t_sim = t_det = 0.0
+    t0 = time.perf_counter()
+    t_bin, t_block = [], []
+    carry_t = carry_r = carry_dr = None
+    for t, x, y in simulate_blocks(system, spec, part, dt):
+        t1 = time.perf_counter()
+        t_sim += t1 - t0
+        rb, db, er, em = [], [], [], []
+        for b in range(B):
+            res = det.process(states[b], t, y[b])
+            live = (res.t >= spec.t_start - 1e-12)[:, None]
+            r, dr = np.where(live, res.r, 0.0), np.where(live, res.dr, 0.0)
+            e = res.x_hat[:, un] - x[b][:, un]
+            if system.phase_symmetric:
+                e = wrap(e)
+            rb.append(r)
+            db.append(dr)
+            er.append(float(np.sqrt(np.mean(e ** 2))))
+            em.append(float(np.abs(e).max()))
+        r, dr = np.stack(rb), np.stack(db)
+        if carry_r is not None:           # block 0 has one sample more (t = 0): it goes to the next bin set
+            r, dr = np.concatenate([carry_r, r], axis=1), np.concatenate([carry_dr, dr], axis=1)
+            t = np.concatenate([carry_t, t])
+        n_full = (r.shape[1] // n_bin) * n_bin
+        carry_t, carry_r, carry_dr = t[n_full:], r[:, n_full:], dr[:, n_full:]
+        r_max.append(np.stack([_bin_max(a[:n_full], n_bin) for a in r]))
+        dr_max.append(np.stack([_bin_max(a[:n_full], n_bin) for a in dr]))
+        t_bin.append(t[:n_full][n_bin - 1::n_bin])
+        e_rmse.append(er)
+        e_max.append(em)
+        drift.append(x[:, -1].mean(axis=-1))
+        t_block.append(float(t[-1]))
+        t0 = time.perf_counter()
+        t_det += t0 - t1
+        if progress is not None:
+            progress(len(t_block), g["n_blocks"])
+    return {"part": part, "r_max": np.concatenate(r_max, axis=1).astype(np.float32),
+            "dr_max": np.concatenate(dr_max, axis=1).astype(np.float32),
+            "t_bin": np.concatenate(t_bin), "t_block": np.array(t_block),
+            "err_rmse": np.array(e_rmse).T, "err_max": np.array(e_max).T, "drift": np.array(drift).T,
+            "timing": {"simulate": t_sim, "detect": t_det, "samples": int(B * (g["n_samples"] + 1)),
+                       "records": B, "record_s": float(g["n_samples"] * dt)},
+            "grid": g, "dt": float(dt)}
+
+
+# ----------------------------------------------------------------------------------- calibration
+def block_maxima(m: np.ndarray, n: int) -> np.ndarray:
+    """Maxima over consecutive groups of ``n`` bins of per-bin maxima (B, bins, k) → (B·blocks, k); a
+    trailing partial group is dropped."""
+    B, T, k = m.shape
+    n_full = (T // n) * n
+    return m[:, :n_full].reshape(B, -1, n, k).max(axis=2).reshape(-1, k)
+
+
+def gumbel_threshold(maxima: np.ndarray, p_exceed: float) -> dict:
+    """Fit a Gumbel law to block maxima (maximum likelihood) and return the level exceeded with
+    probability ``p_exceed`` per block, with the fit and the sample it rests on."""
+    from scipy.stats import gumbel_r
+    maxima = np.asarray(maxima, dtype=np.float64)
+    if maxima.size < 5:
+        raise ValueError(f"maxima: need at least 5 block maxima for a fit, got {maxima.size}")
+    loc, scale = gumbel_r.fit(maxima)
+    level = float(gumbel_r.isf(p_exceed, loc, scale))
+    return {"level": level, "loc": float(loc), "scale": float(scale), "blocks": int(maxima.size),
+            "largest_seen": float(maxima.max()), "p_exceed": float(p_exceed)}
+
+
+def calibrate(part: dict, spec: LongRunSpec) -> dict:
+    """Thresholds per target rate (false alarms per day, detection and isolation together): τ_i per
+    sensor and one r_Δ, each from a Gumbel fit to block maxima of the calibration records."""
+    n_g = max(1, int(round(spec.gumbel_s / part["grid"]["bin_s"])))
+    block_s = n_g * part["grid"]["bin_s"]
+    R = block_maxima(part["r_max"], n_g)                       # (blocks, n_y)
+    D = block_maxima(part["dr_max"].max(axis=-1, keepdims=True), n_g)[:, 0]
+    n_y = R.shape[1]
+    out = {}
+    for target in spec.targets_per_day:
+        det_fits = [gumbel_threshold(R[:, i], target / 2 / n_y * block_s / DAY_S) for i in range(n_y)]
+        iso_fit = gumbel_threshold(D, target / 2 * block_s / DAY_S)
+        out[_key(target)] = {"false_alarms_per_day": float(target), "tau": [f["level"] for f in det_fits],
+                             "r_delta": iso_fit["level"], "fits": {"detection": det_fits, "isolation": iso_fit},
+                             "block_s": block_s}
+    hours = part["r_max"].shape[0] * part["timing"]["record_s"] / 3600.0
+    return {"calibrations": out, "calibration_hours": hours,
+            "extrapolation": {_key(x): DAY_S / x * 2 * n_y / (hours * 3600.0) for x in spec.targets_per_day}}
+
+
+def _key(per_day: float) -> str:
+    return f"{float(per_day):g}"
+
+
+def poisson_interval(k: int, exposure: float, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Garwood) interval for a Poisson rate from ``k`` events over ``exposure``."""
+    from scipy.stats import chi2
+    a = (1 - level) / 2
+    lo = 0.0 if k == 0 else chi2.ppf(a, 2 * k) / 2
+    hi = chi2.ppf(1 - a, 2 * k + 2) / 2
+    return lo / exposure, hi / exposure
+
+
+def episodes(exceed: np.ndarray) -> int:
+    """Maximal runs of True along the last axis, summed (each run is one false alarm)."""
+    e = np.asarray(exceed, bool)
+    if e.size == 0:
+        return 0
+    return int(e[..., 0].sum() + (np.diff(e.astype(np.int8), axis=-1) == 1).sum())
+
+
+def count_events(part: dict, tau, r_delta: float) -> dict:
+    """False alarms of thresholds (τ, r_Δ) on fault-free records: detection episodes (some r_i > τ_i),
+    isolation episodes (some r̃_i > r_Δ) and alarms of either kind, with rates per hour and per day and
+    95 % intervals; also the fraction of 30-s stretches with an alarm, to compare with the
+    per-run rates of notebooks 04 and 05."""
+    tau = np.asarray(tau, dtype=np.float64)
+    det = (part["r_max"] > tau).any(axis=-1)                  # (B, bins)
+    iso = (part["dr_max"] > float(r_delta)).any(axis=-1)
+    hours = det.shape[0] * part["timing"]["record_s"] / 3600.0
+    out = {"hours": hours}
+    for name, e in (("detection", det), ("isolation", iso), ("any", det | iso)):
+        k = episodes(e)
+        lo, hi = poisson_interval(k, hours)
+        out[name] = {"alarms": k, "per_hour": k / hours, "per_hour_95ci": [lo, hi], "per_day": 24 * k / hours,
+                     "per_day_95ci": [24 * lo, 24 * hi]}
+    n30 = max(1, int(round(30.0 / part["grid"]["bin_s"])))
+    full = (det.shape[1] // n30) * n30
+    runs = (det | iso)[:, :full].reshape(det.shape[0], -1, n30).any(axis=-1)
+    out["fraction_of_30s_stretches"] = float(runs.mean()) if runs.size else float("nan")
+    return out
+
+
+# ----------------------------------------------------------------------------------- the cost
+def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 8, n_fault_free: int = 300,
+                       seed: int = 0) -> tuple:
+    """Decisions of the paper rule with each threshold setting ``{label: (tau, r_delta)}`` on records of the
+    benchmark's scenario grid at noise ``sigma`` (:mod:`kkl_fdi.benchmark`, its default grid and seeds:
+    the first ``n_seeds`` seeds of every cell and the first ``n_fault_free`` fault-free records are the
+    benchmark page's own records). Returns (decisions, monitored seconds per record)."""
+    import pandas as pd
+
+    from . import benchmark as bm
+    spec = bm.BenchmarkSpec(sigma=sigma, methods=["geometry"], multipliers=[1.0], seed=seed).validate(obs.system.n_y)
+    rows_all = bm.scenarios(spec, obs.system.n_y)
+    keep = np.where(rows_all["kind"] == "none", rows_all["rep"] < n_fault_free, rows_all["rep"] < n_seeds)
+    rows = rows_all[keep]
+    dt = float(obs.meta["dt"])
+    out = []
+    for i in range(0, len(rows), spec.chunk):
+        part = rows.iloc[i:i + spec.chunk]
+        t, y, _ = bm.simulate_records(obs.system, spec, part, dt, stream=2, n_total=len(rows_all))
+        src = bm.sources({"geometry": obs}, obs.system, t, y, spec, {"r_geometry", "dr_geometry"})
+        for label, (tau, r_delta) in settings.items():
+            hI = np.full(obs.system.n_y, float(r_delta))
+            dec = bm.evaluate_method(src["r_geometry"], src["dr_geometry"], np.asarray(tau, float), hI, t, part, spec)
+            dec.insert(0, "method", label)
+            out.append(dec)
+    dec = pd.concat(out, ignore_index=True).merge(rows_all, on="run")
+    return bm.with_classes(dec), spec.t_end - spec.t_start
+
+
+# ----------------------------------------------------------------------------------- artefacts
+ARRAYS = ("r_max", "dr_max", "t_bin", "t_block", "err_rmse", "err_max", "drift")
+
+
+def part_stem(root, part: str):
+    from pathlib import Path
+    return Path(root) / "longrun" / part
+
+
+def save_part(part: dict, stem, spec: LongRunSpec, observer: dict) -> None:
+    """``<stem>.npz`` (the arrays) and then ``<stem>.json`` (spec, observer, grid, timing), each written
+    atomically; :func:`load_part` refuses a pair that does not belong together."""
+    import hashlib
+    import io
+    from pathlib import Path
+
+    from .artifacts import atomic_write_bytes, atomic_write_json
+    stem = Path(stem)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: part[k] for k in ARRAYS})
+    blob = buf.getvalue()
+    atomic_write_bytes(stem.with_suffix(".npz"), blob)
+    meta = {k: part[k] for k in ("part", "timing", "grid", "dt")}
+    atomic_write_json(stem.with_suffix(".json"), {**meta, "spec": spec.to_dict(), "observer": observer,
+                                                  "npz_sha256": hashlib.sha256(blob).hexdigest()})
+
+
+def load_part(stem, spec: LongRunSpec | None = None, observer: dict | None = None) -> dict:
+    import json
+    from pathlib import Path
+
+    from .artifacts import require, sha256_file
+    stem = Path(stem)
+    meta = json.loads(require(stem.with_suffix(".json"), "long-run part").read_text())
+    npz = require(stem.with_suffix(".npz"), "long-run part")
+    if sha256_file(npz) != meta["npz_sha256"]:
+        raise ValueError(f"long-run part {npz}: not the file {stem.with_suffix('.json').name} was saved with")
+    if spec is not None and meta["spec"] != spec.to_dict():
+        raise ValueError(f"long-run part {stem}: made with other settings; rerun it")
+    if observer is not None and meta["observer"].get("weights_sha256") != observer.get("weights_sha256"):
+        raise ValueError(f"long-run part {stem}: made with another observer; rerun it")
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in ARRAYS}
+    return {**meta, **arrays}
+
+
+def summarize(calib: dict, evalp: dict, spec: LongRunSpec, short: dict) -> dict:
+    """Calibration and validation in one dictionary: per target, the thresholds and the false alarms
+    measured on the validation records; the same for the 30-s thresholds ``short`` ({'tau', 'r_delta'})."""
+    cal = calibrate(calib, spec)
+    val = {k: count_events(evalp, c["tau"], c["r_delta"]) for k, c in cal["calibrations"].items()}
+    return {"calibration": cal, "validation": val,
+            "short": {**short, "validation": count_events(evalp, short["tau"], short["r_delta"])},
+            "eval_hours": val[_key(spec.default_per_day)]["hours"], "default": _key(spec.default_per_day),
+            "timing": {"calib": calib["timing"], "eval": evalp["timing"]}}
+
+
+def daily_values(summary: dict) -> dict:
+    """What ``thresholds_daily.json`` keeps: each calibration's τ_i, r_Δ, target and measured rate."""
+    out = {}
+    for k, c in summary["calibration"]["calibrations"].items():
+        v = summary["validation"][k]["any"]
+        out[k] = {"false_alarms_per_day": c["false_alarms_per_day"], "tau": c["tau"], "r_delta": c["r_delta"],
+                  "measured_per_day": v["per_day"], "measured_per_day_95ci": v["per_day_95ci"],
+                  "validation_hours": summary["validation"][k]["hours"]}
+    return {"calibrations": out, "default": summary["default"]}
+
+
+def pick(values: dict, per_day: float | None) -> tuple[str, dict]:
+    """The saved calibration for ``per_day`` false alarms per day (the default one for ``None``);
+    ``ValueError`` lists the saved targets when there is none for it."""
+    cals = values["calibrations"]
+    if per_day is None:
+        return values["default"], cals[values["default"]]
+    for k, c in cals.items():
+        if math.isclose(c["false_alarms_per_day"], float(per_day), rel_tol=1e-9):
+            return k, c
+    have = sorted(c["false_alarms_per_day"] for c in cals.values())
+    raise ValueError(f"--false-alarms-per-day: no calibration for {per_day:g} false alarms per day; saved: "
+                     f"{', '.join(f'{x:g}' for x in have)} (rerun notebooks/10_long_horizon.ipynb with "
+                     "targets_per_day to add one)")
+
+
+def short_thresholds(obs_dir) -> dict:
+    """The 30-s calibration that ``kkl-fdi detect`` used before (τ_emp of notebook 04, r_Δ of notebook 05)."""
+    from .bounds import load_thresholds
+    return {"tau": list(load_thresholds(obs_dir, "detection")["tau_empirical"]),
+            "r_delta": float(load_thresholds(obs_dir, "isolation")["r_delta"])}
+
+
+def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_free: int) -> dict:
+    """Calibrate on the saved calibration part, count false alarms on the validation part, and measure
+    the cost of each setting on the benchmark's records; writes ``thresholds_daily.json`` beside the
+    observer, ``longrun/summary.json`` and ``longrun/cost.csv.gz``."""
+    import gzip
+    from pathlib import Path
+
+    from .artifacts import atomic_write_bytes, atomic_write_json
+    from .bounds import save_thresholds
+    cfg = obs.config()
+    calib = load_part(part_stem(root, "calib"), spec, cfg)
+    evalp = load_part(part_stem(root, "eval"), spec, cfg)
+    short = short_thresholds(obs_dir)
+    summ = summarize(calib, evalp, spec, short)
+    t0 = time.perf_counter()
+    settings = {"30-s calibration (τ_emp, r_Δ)": (short["tau"], short["r_delta"])}
+    for c in summ["calibration"]["calibrations"].values():
+        settings[f"long-run, {c['false_alarms_per_day']:g} per day"] = (c["tau"], c["r_delta"])
+    dec, monitored = cost_of_thresholds(obs, settings, spec.sigma, cost_seeds, cost_fault_free, spec.seed)
+    summ["cost"] = {"seconds": time.perf_counter() - t0, "monitored_s": monitored, "seeds": int(cost_seeds),
+                    "fault_free": int(cost_fault_free), "settings": list(settings)}
+    summ["spec"] = spec.to_dict()
+    summ["observer"] = cfg
+    root = Path(root)
+    atomic_write_bytes(root / "longrun" / "cost.csv.gz", gzip.compress(dec.to_csv(index=False).encode(), mtime=0))
+    save_thresholds(obs_dir, "daily", daily_values(summ), {"observer": cfg, "spec": spec.to_dict()})
+    atomic_write_json(root / "longrun" / "summary.json", summ)
+    return summ
+
+
+def obtain(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_free: int) -> dict:
+    """The study's summary, its validation records and its cost decisions: loaded when saved for these
+    settings and this observer, else (outside the book's workflow) computed now and saved."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+
+    from .artifacts import build_mode
+    root = Path(root)
+    p = root / "longrun" / "summary.json"
+    ok = False
+    if p.exists():
+        s = json.loads(p.read_text())
+        ok = (s.get("spec") == spec.to_dict() and s["observer"].get("weights_sha256") == obs.config().get(
+            "weights_sha256") and s["cost"]["seeds"] == cost_seeds and s["cost"]["fault_free"] == cost_fault_free)
+    if not ok:
+        if build_mode():
+            raise RuntimeError(f"long-run study under {root / 'longrun'}: missing or made with other settings; in "
+                               "the book's workflow the long_main_* jobs make it")
+        for part in ("calib", "eval"):
+            save_part(run_part(obs, spec, part, obs.meta["dt"]), part_stem(root, part), spec, obs.config())
+        gather(root, obs, obs_dir, spec, cost_seeds, cost_fault_free)
+        s = json.loads(p.read_text())
+    evalp = load_part(part_stem(root, "eval"), spec, obs.config())
+    dec = pd.read_csv(root / "longrun" / "cost.csv.gz")
+    return s, evalp, dec
