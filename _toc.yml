@@ -30,6 +30,7 @@ parts:
           - file: notebooks/09_benchmark_sigma_0.02
           - file: notebooks/09_benchmark_sigma_0.01
           - file: notebooks/10_long_horizon
+          - file: notebooks/11_limit
       - file: book/systems
         sections:
           - file: notebooks/sys_kuramoto6_01_model

@@ -321,8 +321,10 @@ def test_cli_stream_interrupted_prints_what_it_saw(model, tmp_path, capsys):
                  "--t-end", "4"]) == 0
     capsys.readouterr()
     lines = src.read_text().splitlines()
+    # started with SIGINT ignored, as a shell starts a background job: the stream still answers it
     p = subprocess.Popen([sys.executable, "-m", "kkl_fdi.cli", "detect", "-", "--model", str(path)],
-                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     p.stdin.write("\n".join(lines[:301]) + "\n")   # 300 samples, past the onset at 2 s
     p.stdin.flush()
     import select
@@ -360,7 +362,7 @@ def test_cli_simulate_into_a_pipe_to_detect(model, tmp_path):
 # ------------------------------------------------------------------------------ long runs (notebook 10)
 def _tiny_long_spec():
     from kkl_fdi.longrun import LongRunSpec
-    return LongRunSpec(hours_calib=90 / 3600, calib_record_hours=45 / 3600, hours_eval=60 / 3600,
+    return LongRunSpec(hours_calib=120 / 3600, calib_record_hours=60 / 3600, hours_eval=60 / 3600,
                        record_hours=60 / 3600, block_s=20.0, max_s=1.0, gumbel_s=5.0).validate()
 
 

@@ -53,7 +53,7 @@ class RunFileError(ValueError):
 class Job:
     name: str                       # unique; a notebook job's name is its page name
     kind: str                       # notebook | setup | data | train | train_bank | bench_calib | bench_chunk
-    #                                 | bench_gather | long_part | long_gather
+    #                                 | bench_gather | long_part | long_gather | limit
     chain: str                      # "main" or the name of a further system
     artifacts: str                  # the chain's artefact folder, relative to the repository
     params: dict                    # papermill parameters (notebook) or the job's own arguments
@@ -187,6 +187,8 @@ def job_table(profile=None) -> dict:
     for job, where in chain_jobs("main", ART, None, None, main, prof, extra_pages=("07_fig2",)):
         add(job, where)
     for job, where in longrun_jobs(ART, prof):
+        add(job, where)
+    for job, where in limit_jobs(ART, prof, benches[0]):
         add(job, where)
     for k, ch in enumerate(_read_runs("systems.yml")):
         where = f"systems.yml entry {k + 1} ({ch['name']})"
@@ -333,10 +335,11 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
 
 
 def longrun_jobs(A: str, prof: dict):
-    """The long-run study of the main chain (notebook 10): the calibration and the validation records as
-    two jobs side by side, their gathering (thresholds_daily.json, the false-alarm counts, the cost in
-    the benchmark's records) and the page. It runs for the geometry observer of a phase network (the
-    last variant that applies), the one a fresh build makes the default."""
+    """The long-run study of the main chain (notebook 10): one job simulates and decides the calibration
+    and the validation records (in one batch, which costs no more steps than one part), one gathers them
+    (thresholds_daily.json, the false-alarm counts, the cost on the benchmark's records), then the page.
+    It runs for the geometry observer of a phase network (the last variant that applies), the one a
+    fresh build makes the default."""
     from kkl_fdi.design import variants_for
     where = "main chain: 10_long_horizon"
     system = _system_of(_merge(prof, "01_model", {}))
@@ -345,16 +348,12 @@ def longrun_jobs(A: str, prof: dict):
     lp = {k: p10[k] for k in LONG_KEYS}
     setup, obs = [f"{A}/setup.json"], observer_files(A, variant)
     short = [f"{A}/observers/{variant}/thresholds_{s}.json" for s in ("detection", "isolation")]
-    parts = []
     from kkl_fdi.longrun import LongRunSpec
     spec = LongRunSpec.from_parameters(lp)
-    for part in ("calib", "eval"):
-        files = [f"{A}/longrun/{part}.npz", f"{A}/longrun/{part}.json"]
-        parts += files
-        hours = spec.hours_calib if part == "calib" else spec.hours_eval
-        yield Job(name=f"long_main_{part}", kind="long_part", chain="main", artifacts=A,
-                  params={**lp, "part": part, "variant": variant}, reads=setup + obs, writes=files,
-                  records=int(round(hours * 3600 * 133))), where
+    parts = [f"{A}/longrun/{part}.{ext}" for part in ("calib", "eval") for ext in ("npz", "json")]
+    samples = int(round((spec.hours_calib + spec.hours_eval) * 3600 * 133))
+    yield Job(name="long_main_records", kind="long_part", chain="main", artifacts=A,
+              params={**lp, "variant": variant}, reads=setup + obs, writes=parts, records=samples), where
     gathered = [f"{A}/observers/{variant}/thresholds_daily.json", f"{A}/longrun/summary.json",
                 f"{A}/longrun/cost.csv.gz"]
     yield Job(name="long_main_gather", kind="long_gather", chain="main", artifacts=A,
@@ -365,6 +364,27 @@ def longrun_jobs(A: str, prof: dict):
               reads=setup + obs + short + parts + gathered, writes=[]), where
 
 
+def limit_jobs(A: str, prof: dict, bench: dict):
+    """The limit study of the main chain (notebook 11): one job for the signatures, gains, effective noise
+    and ideal delays of every residual generator, and the page, which sets them beside the delays the
+    first benchmark run measured."""
+    from kkl_fdi.design import variants_for
+    where = "main chain: 11_limit"
+    system = _system_of(_merge(prof, "01_model", {}))
+    p11 = {**notebook_parameters("11_limit"), **_merge(prof, "11_limit", {})}
+    obs = [f for v in variants_for(system) for f in observer_files(A, v)]
+    files = [f"{A}/limit/limit.npz", f"{A}/limit/limit.json"]
+    yield Job(name="limit_main", kind="limit", chain="main", artifacts=A,
+              params={k: p11[k] for k in LIMIT_KEYS}, reads=[f"{A}/setup.json"] + obs, writes=files), where
+    label = bench["parameters"]["label"]
+    gathered = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
+    yield Job(name="11_limit", kind="notebook", chain="main", artifacts=A, notebook="11_limit",
+              params=_merge(prof, "11_limit", {"bench_label": label}), title=None,
+              reads=[f"{A}/setup.json"] + obs + files + gathered, writes=[]), where
+
+
+#: Parameters of notebook 11 that decide the limit study.
+LIMIT_KEYS = ("sigma", "n_twins", "n_noise", "t_end", "onset", "fa_per_run", "run_s", "seed")
 #: Parameters of notebook 10 that decide the long-run records and calibration, and its cost table.
 LONG_KEYS = ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record_hours", "block_s", "max_s",
              "gumbel_s", "t_start", "targets_per_day", "default_per_day", "seed")
@@ -462,6 +482,8 @@ def estimate_seconds(job: Job) -> float:
         return 3 + 0.13 * job.records
     if job.kind == "long_part":            # records = samples: simulation and detection, ~10 µs each
         return 3 + 1e-5 * job.records
+    if job.kind == "limit":
+        return 10 + 3 * p["n_twins"]
     if job.kind == "long_gather":
         return 5 + 0.02 * p["cost_seeds"] * 65 + 0.02 * p["cost_fault_free"]
     return 3
@@ -496,6 +518,7 @@ SCRIPT_MODULES = {  # what each kind of script job imports (kkl_fdi modules), be
     "bench_gather": ["benchmark"],
     "long_part": ["pipeline", "longrun"],
     "long_gather": ["pipeline", "longrun", "benchmark"],
+    "limit": ["pipeline", "limit"],
 }
 
 

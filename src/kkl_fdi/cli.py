@@ -34,6 +34,10 @@ class CLIError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+class _Stopped(Exception):
+    """A live stream stopped by a signal (SIGTERM): its summary is written, then it exits."""
+
+
 def _model_dir(arg) -> Path:
     from . import pipeline
     if arg:
@@ -247,6 +251,14 @@ def _detect_stream(a, obs, det) -> int:
     on = None
     reader = None
     was_det, was_iso = False, np.zeros(obs.system.n_y, bool)
+    import signal
+
+    def _terminated(signum, frame):
+        raise _Stopped("terminated")
+    # SIGINT stops the stream with its summary even when the parent ignored it (a shell starts background
+    # jobs with SIGINT ignored, and Python then installs no KeyboardInterrupt handler); SIGTERM too
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         reader = LineReader("<stdin>", sys.stdin.readline(), obs.system.n_y, dt)
         for text in sys.stdin:
@@ -277,6 +289,9 @@ def _detect_stream(a, obs, det) -> int:
     except KeyboardInterrupt:
         _final(emit, on, "interrupted")
         return 130
+    except _Stopped as e:
+        _final(emit, on, str(e))
+        return 143
     except BrokenPipeError:
         try:
             sys.stdout = open(os.devnull, "w")   # the reader went away: the summary goes to standard error

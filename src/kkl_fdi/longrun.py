@@ -44,7 +44,7 @@ class LongRunSpec:
     hours_calib: float = 6.0            # fault-free hours for the calibration (all records together)
     hours_eval: float = 24.0            # fault-free hours for the validation (independent seeds)
     record_hours: float = 2.0           # validation records last about this long (the phases drift for hours)
-    calib_record_hours: float = 1.0     # calibration records likewise
+    calib_record_hours: float = 2.0     # calibration records likewise (the same length: one batch)
     block_s: float = 60.0               # samples decided at once (memory) and the error resolution
     max_s: float = 1.0                  # resolution of the stored running maxima
     gumbel_s: float = 10.0              # block length of the extreme-value fit
@@ -97,20 +97,29 @@ def grid(spec: LongRunSpec, dt: float, part: str) -> dict:
             "n_samples": n_blocks * n_block, "bin_s": n_bin * dt, "block_s": n_block * dt}
 
 
-def simulate_blocks(system, spec: LongRunSpec, part: str, dt: float):
-    """Fault-free records of a part, block by block: yields (t (S,), x (B, S, n_x), y (B, S, n_y)).
+def simulate_blocks(system, spec: LongRunSpec, parts, dt: float):
+    """Fault-free records of one part or several ('calib', 'eval'), block by block, all in one batch:
+    yields (t (S,), x (B, S, n_x), y (B, S, n_y)), the records of the parts in order.
 
-    Record b starts from point b of a Latin hypercube over the system's box; its process noise (σ_w = σ,
-    held over each step as in :func:`kkl_fdi.simulate.rk4`) and measurement noise come from seeds of
-    its own, so a record does not depend on how many others are simulated beside it."""
-    g = grid(spec, dt, part)
-    B, S = g["n_records"], g["n_block"]
-    base = SEED_OFFSET + 1000 * PARTS[part] + 97 * int(spec.seed)
-    x = lhs(B, system.box, system.n_x, base)
-    proc = [np.random.default_rng([base, b, 1]) for b in range(B)]
-    meas = [np.random.default_rng([base, b, 2]) for b in range(B)]
+    Record b of a part starts from point b of a Latin hypercube over the system's box (seeded by the
+    part); its process noise (σ_w = σ, held over each step as in :func:`kkl_fdi.simulate.rk4`) and
+    measurement noise come from seeds of its own, so a record does not depend on how many others are
+    simulated beside it. Parts simulated together need records of the same length."""
+    parts = (parts,) if isinstance(parts, str) else tuple(parts)
+    grids = [grid(spec, dt, p) for p in parts]
+    if len({(g["n_block"], g["n_blocks"]) for g in grids}) != 1:
+        raise ValueError("calib_record_hours: parts simulated together need records of one length "
+                         f"(record_hours = {spec.record_hours}, calib_record_hours = {spec.calib_record_hours})")
+    S, n_blocks = grids[0]["n_block"], grids[0]["n_blocks"]
+    x, proc, meas = [], [], []
+    for p, g in zip(parts, grids):
+        base = SEED_OFFSET + 1000 * PARTS[p] + 97 * int(spec.seed)
+        x.append(lhs(g["n_records"], system.box, system.n_x, base))
+        proc += [np.random.default_rng([base, b, 1]) for b in range(g["n_records"])]
+        meas += [np.random.default_rng([base, b, 2]) for b in range(g["n_records"])]
+    x = np.concatenate(x)
     y0 = system.h(x) + spec.sigma * np.stack([m.standard_normal(system.n_y) for m in meas])
-    for k in range(g["n_blocks"]):
+    for k in range(n_blocks):
         # block k holds samples k·S+1 … (k+1)·S; sample 0 (t = 0) leads block 0
         t = dt * np.arange(k * S, (k + 1) * S + 1)
         w = np.stack([spec.sigma * p.standard_normal((S, system.n_x)) for p in proc])
@@ -130,18 +139,25 @@ def _bin_max(a: np.ndarray, n_bin: int) -> np.ndarray:
 
 
 def run_part(obs, spec: LongRunSpec, part: str, dt: float, progress=None) -> dict:
-    """Run the observer and the residual evaluation over the fault-free records of ``part``.
+    """:func:`run_parts` for one part."""
+    return run_parts(obs, spec, (part,), dt, progress)[part]
 
-    Returns per record: ``r_max``, ``dr_max`` (B, bins, n_y), the maxima of r_i and r̃_i in each bin of
-    about ``max_s`` seconds (0 before t_start); ``err_rmse``, ``err_max`` (B, blocks), the wrapped
-    estimation error of the unmeasured states in each block (phases on the circle); ``drift`` (B,
-    blocks), the mean of the unwrapped phases at the block's end; ``t_bin``, ``t_block`` (end times);
-    and the timing (simulation, detection, samples)."""
+
+def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None) -> dict:
+    """Run the observer and the residual evaluation over the fault-free records of ``parts`` (simulated
+    in one batch, see :func:`simulate_blocks`). Returns {part: result}; each result holds per record:
+    ``r_max``, ``dr_max`` (B, bins, n_y), the maxima of r_i and r̃_i in each bin of about ``max_s``
+    seconds (0 before t_start); ``err_rmse``, ``err_max`` (B, blocks), the wrapped estimation error of
+    the unmeasured states in each block (phases on the circle); ``drift`` (B, blocks), the mean of the
+    unwrapped phases at the block's end; ``t_bin``, ``t_block`` (end times); and the timing (simulation,
+    detection, samples; a batch's times are shared among its parts by their records)."""
     from .fdi import Detector
     spec.validate()
+    parts = tuple(parts)
     system = obs.system
-    g = grid(spec, dt, part)
-    B, n_bin = g["n_records"], g["n_bin"]
+    grids = {p: grid(spec, dt, p) for p in parts}
+    counts = [grids[p]["n_records"] for p in parts]
+    B, n_bin = sum(counts), grids[parts[0]]["n_bin"]
     det = Detector(obs, tau=np.inf, r_delta=np.inf, t_start=spec.t_start)
     states = [det.state() for _ in range(B)]
     un = [j for j in range(system.n_x) if j not in system.measured]
@@ -150,7 +166,7 @@ def run_part(obs, spec: LongRunSpec, part: str, dt: float, progress=None) -> dic
     t0 = time.perf_counter()
     t_bin, t_block = [], []
     carry_t = carry_r = carry_dr = None
-    for t, x, y in simulate_blocks(system, spec, part, dt):
+    for t, x, y in simulate_blocks(system, spec, parts, dt):
         t1 = time.perf_counter()
         t_sim += t1 - t0
         rb, db, er, em = [], [], [], []
@@ -181,14 +197,21 @@ def run_part(obs, spec: LongRunSpec, part: str, dt: float, progress=None) -> dic
         t0 = time.perf_counter()
         t_det += t0 - t1
         if progress is not None:
-            progress(len(t_block), g["n_blocks"])
-    return {"part": part, "r_max": np.concatenate(r_max, axis=1).astype(np.float32),
-            "dr_max": np.concatenate(dr_max, axis=1).astype(np.float32),
-            "t_bin": np.concatenate(t_bin), "t_block": np.array(t_block),
-            "err_rmse": np.array(e_rmse).T, "err_max": np.array(e_max).T, "drift": np.array(drift).T,
-            "timing": {"simulate": t_sim, "detect": t_det, "samples": int(B * (g["n_samples"] + 1)),
-                       "records": B, "record_s": float(g["n_samples"] * dt)},
-            "grid": g, "dt": float(dt)}
+            progress(len(t_block), grids[parts[0]]["n_blocks"])
+    arrays = {"r_max": np.concatenate(r_max, axis=1).astype(np.float32),
+              "dr_max": np.concatenate(dr_max, axis=1).astype(np.float32),
+              "err_rmse": np.array(e_rmse).T, "err_max": np.array(e_max).T, "drift": np.array(drift).T}
+    out, a = {}, 0
+    for p, n in zip(parts, counts):
+        g = grids[p]
+        out[p] = {"part": p, **{k: v[a:a + n] for k, v in arrays.items()},
+                  "t_bin": np.concatenate(t_bin), "t_block": np.array(t_block),
+                  "timing": {"simulate": t_sim * n / B, "detect": t_det * n / B,
+                             "samples": int(n * (g["n_samples"] + 1)), "records": n,
+                             "record_s": float(g["n_samples"] * dt), "batch_records": B},
+                  "grid": g, "dt": float(dt)}
+        a += n
+    return out
 
 
 # ----------------------------------------------------------------------------------- calibration
@@ -445,8 +468,8 @@ def obtain(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
         if build_mode():
             raise RuntimeError(f"long-run study under {root / 'longrun'}: missing or made with other settings; in "
                                "the book's workflow the long_main_* jobs make it")
-        for part in ("calib", "eval"):
-            save_part(run_part(obs, spec, part, obs.meta["dt"]), part_stem(root, part), spec, obs.config())
+        for part, res in run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"]).items():
+            save_part(res, part_stem(root, part), spec, obs.config())
         gather(root, obs, obs_dir, spec, cost_seeds, cost_fault_free)
         s = json.loads(p.read_text())
     evalp = load_part(part_stem(root, "eval"), spec, obs.config())

@@ -53,19 +53,25 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     out = np.empty((x0.shape[0], t.size, system.n_x))
     out[:, 0] = x0
     w_max = 0.0
+    if noise is not None:
+        w_max = float(np.abs(noise).max()) if noise.size else 0.0
     for k, dt in enumerate(dts):
+        # w is held over the step: k_j = f(·) + w (the same operations, in the same order, as a closure)
         if gen is not None or noise is not None:
             w_np = sigma_w * gen.standard_normal(x0.shape) if noise is None else noise[:, k]
-            w_max = max(w_max, float(np.abs(w_np).max()))
+            if noise is None:
+                w_max = max(w_max, float(np.abs(w_np).max()))
             w = w_np if dev.type == "cpu" else __import__("torch").as_tensor(w_np, device=dev)
-            g = lambda s, w=w: f(s) + w  # noqa: E731
+            f1 = f(x) + w
+            f2 = f(x + 0.5 * dt * f1) + w
+            f3 = f(x + 0.5 * dt * f2) + w
+            f4 = f(x + dt * f3) + w
         else:
-            g = f
-        k1 = g(x)
-        k2 = g(x + 0.5 * dt * k1)
-        k3 = g(x + 0.5 * dt * k2)
-        k4 = g(x + dt * k3)
-        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            f1 = f(x)
+            f2 = f(x + 0.5 * dt * f1)
+            f3 = f(x + 0.5 * dt * f2)
+            f4 = f(x + dt * f3)
+        x = x + (dt / 6.0) * (f1 + 2 * f2 + 2 * f3 + f4)
         out[:, k + 1] = to_np(x)
     if stats is not None:
         stats["w_abs_max"] = w_max

@@ -175,11 +175,11 @@ def run_long_part(job: J.Job, log) -> None:
     A = ROOT / job.artifacts
     obs = pipeline.load_observer(job.params["variant"], A)
     spec = L.LongRunSpec.from_parameters(job.params)
-    part = L.run_part(obs, spec, job.params["part"], obs.meta["dt"])
-    L.save_part(part, L.part_stem(A, job.params["part"]), spec, obs.config())
-    t = part["timing"]
-    print(f"{job.params['part']}: {t['records']} records of {t['record_s'] / 3600:.2f} h, {t['samples']} samples; "
-          f"simulation {t['simulate']:.1f} s, detection {t['detect']:.1f} s", file=log)
+    for name, part in L.run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"]).items():
+        L.save_part(part, L.part_stem(A, name), spec, obs.config())
+        t = part["timing"]
+        print(f"{name}: {t['records']} records of {t['record_s'] / 3600:.2f} h, {t['samples']} samples; "
+              f"simulation {t['simulate']:.1f} s, detection {t['detect']:.1f} s (shares of one batch)", file=log)
 
 
 def run_long_gather(job: J.Job, log) -> None:
@@ -192,9 +192,20 @@ def run_long_gather(job: J.Job, log) -> None:
              job.params["cost_fault_free"])
 
 
+def run_limit(job: J.Job, log) -> None:
+    from kkl_fdi import limit, pipeline
+    A = ROOT / job.artifacts
+    models = {v: pipeline.load_observer(v, A) for v in pipeline.trained_variants(A, default_first=False)}
+    obs = next(iter(models.values()))
+    kw = limit.settings(**job.params)
+    res = limit.study(models, obs.system, obs.meta["dt"], **kw)
+    limit.save(res, A, kw, limit.observer_hashes(models))
+    print(f"limit study: {res['seconds']:.1f} s", file=log)
+
+
 RUN = {"notebook": run_notebook, "setup": run_setup, "data": run_data, "train": run_train, "train_bank": run_train_bank,
        "bench_calib": run_bench_calib, "bench_chunk": run_bench_chunk, "bench_gather": run_bench_gather,
-       "long_part": run_long_part, "long_gather": run_long_gather}
+       "long_part": run_long_part, "long_gather": run_long_gather, "limit": run_limit}
 
 
 def main(argv=None) -> int:

@@ -58,3 +58,8 @@
   block_s: 20.0
   cost_seeds: 1
   cost_fault_free: 10
+11_limit:
+  n_twins: 2
+  n_noise: 4
+  t_end: 8.0
+  onset: 3.0
