@@ -199,6 +199,12 @@ def fault_of(row, spec: BenchmarkSpec, seed: int) -> list:
     return [Fault(**kw)]
 
 
+def record_seed_base(seed: int, stream: int) -> int:
+    """The seed base of a record set: the Latin hypercube of its initial conditions, and with the record's
+    index, its noise (stream 1: calibration, 2: evaluation)."""
+    return SEED_OFFSET + 1000 * int(stream) + 97 * int(seed)
+
+
 def simulate_records(system, spec: BenchmarkSpec, rows: pd.DataFrame, dt: float, stream: int,
                      n_total: int, device=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Simulate the records of ``rows`` (t, y (B, T, n_y), x (B, T, n_x)).
@@ -210,7 +216,7 @@ def simulate_records(system, spec: BenchmarkSpec, rows: pd.DataFrame, dt: float,
     """
     n = int(round(spec.t_end / dt)) + 1
     t = dt * np.arange(n)
-    base = SEED_OFFSET + 1000 * stream + 97 * spec.seed
+    base = record_seed_base(spec.seed, stream)
     runs = rows["run"].to_numpy()
     if runs.max() >= n_total:
         raise ValueError(f"n_total: run {runs.max()} is beyond the {n_total} records of the set")

@@ -47,10 +47,10 @@ def signed_residuals(models: dict, system, t, y, sigma: float, which) -> dict:
 def twin_records(system, n: int, t, seed: int = 0) -> np.ndarray:
     """Noise-free outputs (n, T, n_y) from the first ``n`` initial conditions of the benchmark's
     evaluation set (its Latin hypercube, stream 2): the noise-free twins of its records."""
-    from .benchmark import SEED_OFFSET
+    from .benchmark import record_seed_base
     from .data import lhs
     from .simulate import rk4
-    x0 = lhs(int(n), system.box, system.n_x, SEED_OFFSET + 2000 + 97 * int(seed))
+    x0 = lhs(int(n), system.box, system.n_x, record_seed_base(seed, 2))
     return system.h(rk4(system, x0, t))
 
 
