@@ -147,6 +147,9 @@ def test_cli_round_trip(model, tmp_path, capsys):
     np.testing.assert_allclose(a[:, :11], b[:, :11], rtol=0, atol=1e-6)          # residuals, to float32 rounding
     assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=2", "-o", str(out_in),
                  "--model", str(path), "--t-end", "8"]) == 0
+    for bad in ("0", "1", "-5"):
+        assert main(["detect", str(out_in), "-o", str(tmp_path / "o3.csv"), "--model", str(path), "--block", bad]) == 2
+        assert "--block" in capsys.readouterr().err and not (tmp_path / "o3.csv").exists()
 
 
 @pytest.mark.parametrize("content,msg", [

@@ -189,6 +189,8 @@ def _blocks(reader: LineReader, fh, size: int = 20000):
 
 
 def cmd_detect(a) -> int:
+    if a.block < 2:      # 0 or less would read the whole file at once, 1 could not give a first spacing
+        raise CLIError(f"--block: must be at least 2 samples, got {a.block}")
     obs, det = _detector(a)
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
