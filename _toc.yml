@@ -39,7 +39,6 @@ parts:
           - file: notebooks/sys_kuramoto6_04_bounds
           - file: notebooks/sys_kuramoto6_05_isolation
           - file: notebooks/sys_kuramoto6_06_fault_case
-          - file: notebooks/sys_kuramoto6_08_bank
           - file: notebooks/sys_kuramoto6_09_benchmark
           - file: notebooks/sys_rossler_01_model
           - file: notebooks/sys_rossler_02_data

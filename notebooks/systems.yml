@@ -3,6 +3,9 @@
 # A notebook's entry gives its `parameters` (they override the notebook's defaults) and may give a
 # `title`; the templates 06_fault_case and 09_benchmark must. Every page is titled
 # "<system title>: <page title>", the page title defaulting to the notebook's own heading.
+# The further systems' benchmarks keep the paper's five fault kinds (the field's kinds cost records, and
+# the main network's benchmark has them); the 6-node network runs no bank (it failed on the main network
+# and on the Rössler system, and its 3 trainings cost about 100 s of the build).
 - name: kuramoto6
   title: "Random Kuramoto network (6 nodes)"
   notebooks:
@@ -21,11 +24,10 @@
       parameters:
         case: custom
         faults: [{kind: bias, sensor: 2, onset: 10.0, magnitude: 1.0}]
-    08_bank:
-      parameters: {epochs: 10}
     09_benchmark:
       title: "FDI benchmark"
-      parameters: {label: kuramoto6, n_seeds: 6, n_fault_free: 200}
+      parameters: {label: kuramoto6, n_seeds: 6, n_fault_free: 200,
+                   kinds: [failure, bias, sigmoid, noise, sinusoid]}
 - name: rossler
   title: "Rössler system (x1, x2 measured)"
   notebooks:
@@ -43,4 +45,4 @@
     08_bank: {}
     09_benchmark:
       title: "FDI benchmark"
-      parameters: {label: rossler}
+      parameters: {label: rossler, kinds: [failure, bias, sigmoid, noise, sinusoid]}

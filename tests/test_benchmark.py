@@ -71,7 +71,10 @@ def test_evaluate_method_on_a_hand_made_record():
     ({"magnitudes": {**bm.DEFAULT_MAGNITUDES, "noise": [-0.5]}}, "magnitudes"),
     ({"magnitudes": {**bm.DEFAULT_MAGNITUDES, "bias": [0.0]}}, "magnitudes"),
     ({"window": 30.0}, "window"),
-    ({"kinds": ["drift"]}, "kinds"),
+    ({"kinds": ["creep"]}, "kinds"),
+    ({"magnitudes": {**bm.DEFAULT_MAGNITUDES, "stuck": [0.5]}}, "magnitudes"),
+    ({"magnitudes": {**bm.DEFAULT_MAGNITUDES, "gain": [-1.0]}}, "magnitudes"),
+    ({"intermittent_frequency": 0.0}, "intermittent_frequency"),
     ({"sigma": 0.0}, "sigma"),
     ({"multipliers": [2.0]}, "multipliers"),
     ({"sensors": [6]}, "sensors"),
@@ -220,3 +223,50 @@ def test_spec_from_notebook_parameters():
     assert spec.sigma == 0.01 and spec.onset_range == (5.0, 10.0) and spec.kinds == list(bm.KINDS)
     assert spec.methods == ["paper", "paper-cusum-r", "ukf", "ukf-cusum"]
     assert spec.n_records(5) == 5 * 3 * sum(len(v) for v in bm.DEFAULT_MAGNITUDES.values()) + 7
+
+
+# ------------------------------------------------------------------------------ operating points
+def _op_decisions():
+    """Two methods, 10 fault-free runs and 4 faulty runs of the abrupt class, at three multipliers."""
+    rows = []
+    for m, fa_at in (("a", {0.5: 3, 1.0: 1, 2.0: 0}), ("b", {0.5: 0, 1.0: 0, 2.0: 0})):
+        for mult, n_fa in fa_at.items():
+            for r in range(10):
+                rows.append({"method": m, "multiplier": mult, "run": r, "kind": "none", "sensor": 0,
+                             "fa": r < n_fa, "detected": False, "isolated": 0, "delay": np.nan, "class": None})
+            for r in range(4):
+                det = (m == "a" and r < {0.5: 4, 1.0: 3, 2.0: 1}[mult]) or (m == "b" and r < 2)
+                rows.append({"method": m, "multiplier": mult, "run": 10 + r, "kind": "bias", "sensor": 1,
+                             "fa": False, "detected": det, "isolated": 1 if det else 0,
+                             "delay": 0.5 if det else np.nan, "class": bm.ABRUPT})
+    return pd.DataFrame(rows)
+
+
+def test_operating_points_take_the_lowest_threshold_within_the_target():
+    op = bm.operating_points(_op_decisions(), targets=(0.1, 0.001))
+    a = op[(op["method"] == "a") & (op["target_fa"] == 0.1)].iloc[0]
+    assert a["multiplier"] == 1.0 and a["fa_runs"] == pytest.approx(0.1) and a["resolved"]
+    assert a["detection"] == pytest.approx(0.75) and a["isolation"] == pytest.approx(0.75)
+    lo, hi = a["detection_95ci"]
+    assert lo < 0.75 < hi and (lo, hi) == bm.wilson(3, 4)
+    a0 = op[(op["method"] == "a") & (op["target_fa"] == 0.001)].iloc[0]
+    assert a0["multiplier"] == 2.0 and a0["fa_runs"] == 0 and not a0["resolved"]   # 0.001 · 10 runs < 1
+    b = op[(op["method"] == "b") & (op["target_fa"] == 0.1)].iloc[0]
+    assert b["multiplier"] == 0.5 and b["detection"] == pytest.approx(0.5)
+
+
+def test_the_field_kinds_are_in_the_default_grid_and_simulate():
+    from kkl_fdi import kuramoto
+    spec = bm.BenchmarkSpec(kinds=list(bm.FIELD_KINDS), n_seeds=1, n_fault_free=1, t_end=12.0,
+                            onset_range=(5.0, 5.0), window=5.0, methods=["ukf"])
+    s = kuramoto()
+    rows = bm.scenarios(spec, s.n_y)
+    assert set(rows["kind"]) == set(bm.FIELD_KINDS) | {"none"}
+    dt = 0.01
+    _, y, x = bm.simulate_records(s, spec, rows, dt, stream=2, n_total=len(rows))
+    k5 = int(round(5.0 / dt))
+    for b, r in enumerate(rows.itertuples()):
+        if r.kind == "stuck":
+            i = r.sensor - 1
+            assert np.allclose(y[b, k5:, i], y[b, k5 - 1, i], rtol=0, atol=1e-12)
+            assert np.ptp(x[b, k5:, s.measured[i]]) > 0.1      # the true phase moves on

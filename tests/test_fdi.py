@@ -30,6 +30,27 @@ def test_sigmoid_is_continuous_zero_at_onset_and_reaches_magnitude():
     assert np.all(np.diff(z[T_GRID >= 5]) >= -1e-12)  # monotone
 
 
+def test_the_field_kinds_follow_their_definitions():
+    y = np.stack([np.linspace(0.0, 30.0, T_GRID.size), np.cos(T_GRID)], axis=-1)   # (T, 2): a drifting phase
+    k5 = int(np.searchsorted(T_GRID, 5.0))
+    stuck, _, _ = apply(T_GRID, y, [{"kind": "stuck", "sensor": 1, "onset": 5.0}])
+    assert np.allclose(stuck[k5:, 0], y[k5 - 1, 0], rtol=0, atol=1e-12) and np.array_equal(stuck[:k5], y[:k5])
+    assert np.array_equal(stuck[:, 1], y[:, 1])
+    gain, _, _ = apply(T_GRID, y, [{"kind": "gain", "sensor": 1, "onset": 5.0, "magnitude": 0.2}])
+    assert np.allclose(gain[k5:, 0] - y[k5 - 1, 0], 1.2 * (y[k5:, 0] - y[k5 - 1, 0]))
+    drift = Fault("drift", 1, onset=5.0, magnitude=0.05).zeta(T_GRID)
+    assert np.all(drift[:k5] == 0) and drift[-1] == pytest.approx(0.05 * (T_GRID[-1] - 5.0))
+    inter = Fault("intermittent", 1, onset=5.0, magnitude=0.5, frequency=0.5).zeta(T_GRID)
+    on_s = T_GRID[inter > 0] - 5.0
+    assert set(np.unique(inter)) == {0.0, 0.5} and np.all((on_s % 2.0) < 1.0) and on_s.min() == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="^y:"):
+        Fault("stuck", 1).zeta(T_GRID)
+    with pytest.raises(ValueError, match="^magnitude:"):
+        Fault("stuck", 1, magnitude=0.3)
+    with pytest.raises(ValueError, match="^magnitude:"):
+        Fault("gain", 1, magnitude=-1.5)
+
+
 @pytest.mark.parametrize("kind", ["noise", "sinusoid"])
 def test_growing_amplitude(kind):
     f = Fault(kind, 3, onset=5.0, magnitude=5.0, rate=0.1, frequency=1.0, seed=1)

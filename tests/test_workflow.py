@@ -173,8 +173,8 @@ def test_run_file_errors_stop_the_build_before_any_job(repo):
     systems = repo / "notebooks/systems.yml"
     old = systems.read_text()
     try:
-        systems.write_text(old.replace("    08_bank:\n      parameters: {epochs: 10}",
-                                       "    08_banks:\n      parameters: {}"))
+        assert "    08_bank: {}\n" in old
+        systems.write_text(old.replace("    08_bank: {}\n", "    08_banks: {}\n"))
         p = build(repo, check=False)
         assert p.returncode != 0 and "unknown notebook '08_banks'" in p.stdout + p.stderr
     finally:

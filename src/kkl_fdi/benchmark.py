@@ -34,7 +34,7 @@ import pandas as pd
 
 from .bounds import differentiated
 from .data import lhs
-from .faults import KINDS, Fault, apply
+from .faults import KINDS, PAPER_KINDS, Fault, apply
 from .simulate import rk4
 from .utils import default_device
 
@@ -63,7 +63,11 @@ METHOD_LABELS = {
     "bank-cusum": "bank of KKL observers, CUSUM on s_i",
 }
 DEFAULT_MAGNITUDES = {"failure": [1.0], "bias": [0.1, 0.5, 1.0], "sigmoid": [0.1, 0.5, 1.0],
-                      "noise": [0.1, 0.5, 1.0], "sinusoid": [0.5, 1.0, 5.0]}
+                      "noise": [0.1, 0.5, 1.0], "sinusoid": [0.5, 1.0, 5.0],
+                      # the field's kinds (kkl_fdi.faults): a drift of 0.01 and 0.05 rad/s reaches the small and
+                      # the middle bias (0.1, 0.5 rad) at the end of the 10-s window; the wind-turbine benchmark's
+                      # gain factor 1.2; an intermittent offset the size of the middle bias
+                      "stuck": [1.0], "drift": [0.01, 0.05], "gain": [0.2], "intermittent": [0.5]}
 #: Seeds of the benchmark's initial conditions and noise are offset by this, away from the datasets
 #: (1, 2, 3), the notebooks' noise seeds and the Fig. 2 cases (10 000 + seed).
 SEED_OFFSET = 50_000
@@ -87,8 +91,10 @@ class BenchmarkSpec:
     sigmoid_rate: float = 2.0
     ramp_rate: float = 0.1              # growth rate of noise and sinusoid amplitudes (1/s)
     frequency: float = 1.0
+    intermittent_frequency: float = 0.5  # an intermittent offset is on 1 s, off 1 s
     cusum_drift: float = 1.0
-    multipliers: list = field(default_factory=lambda: [0.5, 0.7, 0.85, 1.0, 1.2, 1.5, 2.0, 3.0, 5.0, 10.0])
+    multipliers: list = field(default_factory=lambda: [0.5, 0.7, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.35, 1.5,
+                                                         1.75, 2.0, 2.5, 3.0, 5.0, 10.0])
     methods: list = field(default_factory=lambda: list(METHODS))
     seed: int = 0
     chunk: int = 200                    # records evaluated at once (memory)
@@ -112,6 +118,10 @@ class BenchmarkSpec:
                     raise ValueError(f"magnitudes: {k} magnitudes must be finite and non-zero, got {v}")
                 if k in ("noise", "sinusoid", "failure") and v < 0:
                     raise ValueError(f"magnitudes: a {k} amplitude must be > 0, got {v}")
+                if k == "stuck" and v != 1.0:
+                    raise ValueError(f"magnitudes: a stuck sensor has no magnitude; give [1.0], got {v}")
+                if k == "gain" and not v > -1:
+                    raise ValueError(f"magnitudes: a gain fault scales by 1 + magnitude, need > −1, got {v}")
         if self.sensors is not None:
             if not self.sensors or any(int(s) < 1 or int(s) > n_y for s in self.sensors):
                 raise ValueError(f"sensors: must be 1-based sensor numbers in 1..{n_y}, got {self.sensors}")
@@ -130,7 +140,7 @@ class BenchmarkSpec:
         if hi + self.window > self.t_end + 1e-9:
             raise ValueError(f"window: {self.window} s after the latest onset ({hi} s) runs past the horizon "
                              f"t_end = {self.t_end} s")
-        for name in ("sigmoid_rate", "ramp_rate", "frequency", "cusum_drift"):
+        for name in ("sigmoid_rate", "ramp_rate", "frequency", "intermittent_frequency", "cusum_drift"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
         if not self.multipliers or any(not m > 0 for m in self.multipliers):
@@ -196,6 +206,8 @@ def fault_of(row, spec: BenchmarkSpec, seed: int) -> list:
         kw["rate"] = spec.ramp_rate
         kw["frequency"] = spec.frequency
         kw["seed"] = int(seed)
+    elif row["kind"] == "intermittent":
+        kw["frequency"] = spec.intermittent_frequency
     return [Fault(**kw)]
 
 
@@ -545,6 +557,9 @@ def _timed_sources(models, system, t, y, spec, need, dev, timing_src):
 # ------------------------------------------------------------------------------------- summaries
 ABRUPT = "abrupt (failure, bias ≥ 0.5)"
 SMOOTH = "smooth and growing (sigmoid, noise, sinusoid)"
+FIELD = "the field's kinds (stuck, drift, gain, intermittent)"
+#: The fault kinds of the field's benchmarks that the paper lacks (:mod:`kkl_fdi.faults`).
+FIELD_KINDS = tuple(k for k in KINDS if k not in PAPER_KINDS)
 
 
 def fault_class(row) -> str | None:
@@ -552,6 +567,8 @@ def fault_class(row) -> str | None:
         return ABRUPT
     if row["kind"] in ("sigmoid", "noise", "sinusoid"):
         return SMOOTH
+    if row["kind"] in FIELD_KINDS:
+        return FIELD
     return None
 
 
@@ -635,6 +652,42 @@ def goal_table(dec: pd.DataFrame, monitored_s: float, multiplier: float = 1.0) -
                      "fa_per_hour": r["fa_per_hour"],
                      "goals_met": all(met.values()),
                      "missed": ", ".join(k for k, v in met.items() if not v) or "—"})
+    return pd.DataFrame(rows)
+
+
+def operating_points(dec: pd.DataFrame, targets=(0.01, 0.001), classes=None) -> pd.DataFrame:
+    """Each method at matched false-alarm rates, the way diagnosis competitions report (DXC; Kurtoglu
+    et al. 2009): for every target rate, the smallest threshold multiplier of the sweep whose
+    false-alarm rate on the fault-free evaluation runs is at most the target, and there the detection
+    rate, isolation accuracy and median delay per fault class, with 95 % Wilson intervals.
+
+    The operating point is chosen on the evaluation runs themselves (a point of the operating
+    characteristic, not a calibration). A target below 1/n of the n fault-free runs cannot be told apart
+    from zero: ``resolved`` is False there, and the point is the one with no false alarm at all, whose
+    rate the Wilson interval only bounds."""
+    classes = list(classes) if classes is not None else [c for c in (ABRUPT, SMOOTH, FIELD)
+                                                         if (dec.get("class") == c).any()]
+    free = dec[dec["kind"] == "none"].groupby(["method", "multiplier"])["fa"].agg(["sum", "count"])
+    rows = []
+    for m in dict.fromkeys(dec["method"]):
+        f = free.loc[m].sort_index()
+        n_ff = int(f["count"].iloc[0])
+        for target in targets:
+            ok = f[f["sum"] / f["count"] <= target + 1e-12]
+            if ok.empty:
+                rows.append({"method": m, "target_fa": target, "multiplier": np.nan, "resolved": False})
+                continue
+            mult = float(ok.index.min())
+            k_fa = int(ok.loc[mult, "sum"])
+            d = dec[(dec["method"] == m) & (dec["multiplier"] == mult) & (dec["kind"] != "none")]
+            for cls in classes:
+                g = d[d["class"] == cls]
+                n, k_d, k_i = len(g), int(g["detected"].sum()), int((g["isolated"] == g["sensor"]).sum())
+                rows.append({"method": m, "target_fa": target, "multiplier": mult, "resolved": target * n_ff >= 1,
+                             "fa_runs": k_fa / n_ff, "fa_95ci": wilson(k_fa, n_ff), "class": cls, "runs": n,
+                             "detection": k_d / n if n else np.nan, "detection_95ci": wilson(k_d, n),
+                             "isolation": k_i / n if n else np.nan, "isolation_95ci": wilson(k_i, n),
+                             "delay_median": g["delay"].median()})
     return pd.DataFrame(rows)
 
 

@@ -13,6 +13,24 @@ Kinds and their parameters (all start at ``onset``, in seconds):
   ``magnitude`` over 1/``rate`` seconds;
 * ``sinusoid`` — sin(2π·frequency·(t − onset)) times an amplitude that grows linearly from 0 to
   ``magnitude`` over 1/``rate`` seconds (the paper: from 0 to 5).
+
+Kinds that the paper lacks and the benchmarks of the field use (beyond the paper, see the benchmark
+chapter for the magnitudes chosen):
+
+* ``stuck``    — the sensor freezes: from the onset it repeats the last value it gave before it
+  (``magnitude`` is not used and must be 1). The "fixed value" sensor fault of the wind-turbine FDI
+  benchmark (Odgaard, Stoustrup & Kinnaert 2013) and the "stuck" fault of the ADAPT competitions
+  (DXC, Kurtoglu et al. 2009);
+* ``drift``    — ζ_i(t) = magnitude·(t − onset), a bias that grows at ``magnitude`` units per second
+  (ADAPT's "drift");
+* ``gain``     — the sensor's scale changes by the factor 1 + magnitude at the onset:
+  y_i(t) = y_i(t₀) + (1 + magnitude)·(y_i(t) − y_i(t₀)), with t₀ the last sample before the onset
+  (the wind-turbine benchmark's "gain factor" faults, 1.2 and 0.9; taken relative to the onset
+  value, because a phase has no natural zero);
+* ``intermittent`` — a bias of ``magnitude`` that is on for the first half of every period
+  1/``frequency`` s from the onset and off for the second (ADAPT's "intermittent offset").
+
+``stuck`` and ``gain`` act on the measured value itself, so they need the record (:func:`apply`).
 """
 from __future__ import annotations
 
@@ -20,7 +38,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-KINDS = ("failure", "bias", "sigmoid", "noise", "sinusoid")
+#: The paper's five kinds, then the kinds added from the field's benchmarks.
+PAPER_KINDS = ("failure", "bias", "sigmoid", "noise", "sinusoid")
+KINDS = PAPER_KINDS + ("stuck", "drift", "gain", "intermittent")
+#: Kinds whose ζ depends on the measured value (:meth:`Fault.zeta` needs ``y``).
+VALUE_KINDS = ("stuck", "gain")
 
 
 @dataclass(frozen=True)
@@ -42,18 +64,39 @@ class Fault:
             raise ValueError(f"onset: must be ≥ 0 s, got {self.onset}")
         if self.kind in ("sigmoid", "noise", "sinusoid") and not self.rate > 0:
             raise ValueError(f"rate: must be > 0 for a {self.kind} fault, got {self.rate}")
-        if self.kind == "sinusoid" and not self.frequency > 0:
+        if self.kind in ("sinusoid", "intermittent") and not self.frequency > 0:
             raise ValueError(f"frequency: must be > 0, got {self.frequency}")
+        if self.kind == "stuck" and self.magnitude != 1.0:
+            raise ValueError(f"magnitude: a stuck sensor has no magnitude (leave it at 1), got {self.magnitude}")
+        if self.kind == "gain" and not self.magnitude > -1:
+            raise ValueError(f"magnitude: a gain fault scales by 1 + magnitude; need > −1, got {self.magnitude}")
+        if not np.isfinite(self.magnitude):
+            raise ValueError(f"magnitude: must be finite, got {self.magnitude}")
         if self.kind == "noise" and self.magnitude < 0:
             raise ValueError(f"magnitude: a noise amplitude must be ≥ 0, got {self.magnitude}")
 
-    def zeta(self, t: np.ndarray) -> np.ndarray:
-        """ζ_i(t) of this fault (0 for a failure)."""
+    def zeta(self, t: np.ndarray, y: np.ndarray | None = None) -> np.ndarray:
+        """ζ_i(t) of this fault (0 for a failure); ``y`` (…, T): the sensor's fault-free record, which the
+        kinds of :data:`VALUE_KINDS` need."""
         t = np.asarray(t, dtype=np.float64)
         on = t >= self.onset
         s = np.where(on, t - self.onset, 0.0)
         if self.kind == "failure":
             return np.zeros_like(t)
+        if self.kind in VALUE_KINDS:
+            if y is None:
+                raise ValueError(f"y: a {self.kind} fault depends on the measured value; pass the record")
+            y = np.asarray(y, dtype=np.float64)
+            k0 = max(int(np.searchsorted(t, self.onset, side="left")) - 1, 0)   # last sample before the onset
+            y0 = y[..., k0:k0 + 1]
+            if self.kind == "stuck":
+                return np.where(on, y0 - y, 0.0)
+            return np.where(on, self.magnitude * (y - y0), 0.0)
+        if self.kind == "drift":
+            return self.magnitude * s
+        if self.kind == "intermittent":
+            phase = (s * self.frequency) % 1.0
+            return np.where(on & (phase < 0.5), self.magnitude, 0.0)
         if self.kind == "bias":
             return np.where(on, self.magnitude, 0.0)
         if self.kind == "sigmoid":
@@ -98,7 +141,7 @@ def apply(t: np.ndarray, y_clean_plus_noise: np.ndarray, faults) -> tuple[np.nda
         if f.sensor > n_y:
             raise ValueError(f"sensor: fault on sensor {f.sensor}, but there are only {n_y} sensors")
         i = f.sensor - 1
-        zeta[..., i] += f.zeta(t)
+        zeta[..., i] += f.zeta(t, y0[..., i] if f.kind in VALUE_KINDS else None)
         phi[..., i] *= f.phi(t)
     return phi * (y0 + zeta), phi, zeta
 
