@@ -470,3 +470,98 @@ def test_cli_false_alarms_per_day_picks_a_calibration_or_refuses(daily_model, mo
     path, _ = model   # no long-run calibration there: refused with the list it has (none)
     assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--false-alarms-per-day", "1"]) == 2
     assert "saved: none" in capsys.readouterr().err and not out.exists()
+
+
+# ------------------------------------------------------------------------------ CUSUM and --method
+@pytest.fixture(scope="module")
+def cusum_model(model, tmp_path_factory):
+    """A copy of the model with a tiny benchmark run (its calibration standardises the CUSUM, its results
+    choose the default method) and a long-run calibration of both methods."""
+    import shutil
+
+    from kkl_fdi import benchmark as bm
+    from kkl_fdi import longrun as L
+    path, obs = model
+    root = tmp_path_factory.mktemp("cusum")
+    d = root / "obs"
+    shutil.copytree(path, d)
+    spec = bm.BenchmarkSpec(kinds=["bias"], magnitudes={"bias": [3.0]}, sensors=[1, 2], n_seeds=1, n_fault_free=2,
+                            n_calib=2, t_end=8.0, onset_range=(3.0, 4.0), window=4.0, t_start=1.0,
+                            methods=["geometry", "geometry-cusum-r"])
+    dt = obs.meta["dt"]
+    cal = bm.calibrate_run(obs.system, {"geometry": obs}, spec, dt)
+    bm.save_calibration(cal, root / "benchmark" / "tiny" / "calibration.json", spec)
+    res = bm.run_benchmark(obs.system, {"geometry": obs}, spec, dt, progress=False)
+    bm.save_results(res, root / "benchmark", "tiny")
+    summ, ev, dec = L.obtain(root, obs, d, _tiny_long_spec(), cost_seeds=1, cost_fault_free=2, bench="tiny")
+    return d, obs, summ, dec
+
+
+def test_cusum_detector_is_the_same_whole_in_blocks_and_online(cusum_model):
+    from kkl_fdi.bounds import load_thresholds
+    from kkl_fdi.fdi import lindley
+    d, obs, summ, _ = cusum_model
+    cu = load_thresholds(d, "daily")["cusum"]
+    h1, h01 = cu["calibrations"]["1"]["h"], cu["calibrations"]["0.1"]["h"]
+    assert all(a < b for a, b in zip(h1, h01))            # fewer false alarms need higher thresholds
+    det = Detector(obs, np.inf, np.inf, 1.0, cusum={**{k: cu[k] for k in ("mu", "sd", "drift")}, "h": h1})
+    sim = simulate_case(obs.system, obs.design, [Fault("bias", 2, onset=4.0, magnitude=3.0)], sigma=0.02, seed=3,
+                        t_end=8.0, dt=obs.meta["dt"])
+    whole = det.run(sim["t"], sim["y"])
+    e = (whole.r - np.asarray(cu["mu"])) / np.asarray(cu["sd"]) - cu["drift"]
+    live = sim["t"] >= 1.0
+    np.testing.assert_allclose(whole.g[live], lindley(e[live], 0.0), atol=1e-9)
+    assert np.all(whole.g[~live] == 0)
+    assert whole.detection_time is not None and whole.detection_time >= 4.0 and 2 in whole.isolation_times
+    st = det.state()
+    blocks = list(det.run_chunks([(sim["t"][i:i + 97], sim["y"][i:i + 97]) for i in range(0, sim["t"].size, 97)], st))
+    np.testing.assert_allclose(np.concatenate([b.g for b in blocks]), whole.g, atol=1e-9)
+    assert st.detection_time == whole.detection_time and st.isolation_times == whole.isolation_times
+    on = det.online(obs.meta["dt"])
+    steps = [on.step(tk, yk) for tk, yk in zip(sim["t"], sim["y"])]
+    assert on.detection_time == whole.detection_time and on.isolation_times == whole.isolation_times
+    np.testing.assert_allclose(np.stack([s.g for s in steps]), whole.g, atol=1e-3)
+    with pytest.raises(ValueError, match="^cusum: sd"):
+        Detector(obs, np.inf, np.inf, 1.0, cusum={"mu": 0.0, "sd": 0.0, "drift": 1.0, "h": 1.0})
+
+
+def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, capsys):
+    from kkl_fdi.bounds import load_thresholds, thresholds_path
+    d, obs, summ, _ = cusum_model
+    vals = load_thresholds(d, "daily")
+    chosen = vals["method"]["default"]
+    assert chosen in ("paper", "cusum-r") and set(vals["method"]["rates"]) == {"paper", "cusum-r"}
+    src = tmp_path / "in.csv"
+    assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=3", "-o", str(src),
+                 "--model", str(d), "--t-end", "8", "--sigma", "0"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "o.csv"
+    assert main(["detect", str(src), "-o", str(out), "--model", str(d)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["method"] == chosen and res["thresholds"].startswith("long-run: 1 false alarm(s) per day")
+    for m, key in (("paper", "tau"), ("cusum-r", "h")):
+        assert main(["detect", str(src), "-o", str(out), "--model", str(d), "--method", m]) == 0
+        res = json.loads(capsys.readouterr().out)
+        assert res["method"] == m and key in res["threshold_values"]
+        assert res["detected_at"] is not None and (m == "paper" or "2" in res["isolated"])
+    assert main(["detect", str(src), "-o", str(out), "--model", str(d), "--method", "cusum-r",
+                 "--false-alarms-per-day", "0.1"]) == 0
+    assert json.loads(capsys.readouterr().out)["threshold_values"]["h"] == vals["cusum"]["calibrations"]["0.1"]["h"]
+    out.unlink()
+    # thresholds saved for another observer (other weights) beside this one: refused
+    import shutil
+    other = tmp_path / "other"
+    shutil.copytree(d, other)
+    th = json.loads(thresholds_path(other, "daily").read_text())
+    th["config"]["observer"]["weights_sha256"] = "0" * 64
+    thresholds_path(other, "daily").write_text(json.dumps(th))
+    nowhere = str(tmp_path / "nowhere")     # the method is refused before the model folder is looked at
+    for argv, msg in ((["--method", "kalman", "--model", nowhere], "--method: unknown method 'kalman'"),
+                      (["--method", "cusum-r", "--model", str(model[0])], "no long-run CUSUM calibration"),
+                      (["--method", "cusum-r", "--model", str(d), "--detection", "tau"], "belong to --method paper"),
+                      (["--method", "cusum-r", "--model", str(d), "--false-alarms-per-day", "3"], "saved: 0.1, 1, 10"),
+                      (["--model", str(other)], "other weights")):
+        assert main(["detect", str(src), "-o", str(out)] + argv) == 2
+        err = capsys.readouterr().err
+        assert msg in err and err.count("\n") == 1, err
+        assert not out.exists()

@@ -186,7 +186,7 @@ def job_table(profile=None) -> dict:
             "09_benchmark": [(r["name"], r.get("parameters"), r["title"], "benchmark_runs.yml") for r in benches]}
     for job, where in chain_jobs("main", ART, None, None, main, prof, extra_pages=("07_fig2",)):
         add(job, where)
-    for job, where in longrun_jobs(ART, prof):
+    for job, where in longrun_jobs(ART, prof, benches[0]):
         add(job, where)
     for job, where in limit_jobs(ART, prof, benches[0]):
         add(job, where)
@@ -334,12 +334,14 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         yield nb("09_benchmark", name, params, title, setup + obs + bank + gathered, []), where
 
 
-def longrun_jobs(A: str, prof: dict):
+def longrun_jobs(A: str, prof: dict, bench: dict):
     """The long-run study of the main chain (notebook 10): one job simulates and decides the calibration
     and the validation records (in one batch, which costs no more steps than one part), one gathers them
     (thresholds_daily.json, the false-alarm counts, the cost on the benchmark's records), then the page.
     It runs for the geometry observer of a phase network (the last variant that applies), the one a
-    fresh build makes the default."""
+    fresh build makes the default. The records also carry the CUSUM on r_i, standardised by the first
+    benchmark run's calibration, and the gathering reads that run's results to choose the method that
+    ``kkl-fdi detect`` uses by default."""
     from kkl_fdi.design import variants_for
     where = "main chain: 10_long_horizon"
     system = _system_of(_merge(prof, "01_model", {}))
@@ -352,15 +354,19 @@ def longrun_jobs(A: str, prof: dict):
     spec = LongRunSpec.from_parameters(lp)
     parts = [f"{A}/longrun/{part}.{ext}" for part in ("calib", "eval") for ext in ("npz", "json")]
     samples = int(round((spec.hours_calib + spec.hours_eval) * 3600 * 133))
+    label = bench["parameters"]["label"]
+    bcal = [f"{A}/benchmark/{label}/calibration.json"]
+    bres = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
     yield Job(name="long_main_records", kind="long_part", chain="main", artifacts=A,
-              params={**lp, "variant": variant}, reads=setup + obs, writes=parts, records=samples), where
+              params={**lp, "variant": variant, "bench": label}, reads=setup + obs + bcal, writes=parts,
+              records=samples), where
     gathered = [f"{A}/observers/{variant}/thresholds_daily.json", f"{A}/longrun/summary.json",
                 f"{A}/longrun/cost.csv.gz"]
     yield Job(name="long_main_gather", kind="long_gather", chain="main", artifacts=A,
-              params={**lp, "variant": variant, **{k: p10[k] for k in COST_KEYS}},
-              reads=setup + obs + short + parts, writes=gathered), where
+              params={**lp, "variant": variant, "bench": label, **{k: p10[k] for k in COST_KEYS}},
+              reads=setup + obs + short + parts + bcal + bres, writes=gathered), where
     yield Job(name="10_long_horizon", kind="notebook", chain="main", artifacts=A, notebook="10_long_horizon",
-              params=_merge(prof, "10_long_horizon", {"variant": variant}), title=None,
+              params=_merge(prof, "10_long_horizon", {"variant": variant, "bench_label": label}), title=None,
               reads=setup + obs + short + parts + gathered, writes=[]), where
 
 

@@ -1,6 +1,7 @@
 """``kkl-fdi`` command line.
 
-    kkl-fdi detect INPUT.csv -o OUTPUT.csv [--model DIR]     residuals and FDI decisions for a record
+    kkl-fdi detect INPUT.csv -o OUTPUT.csv [--model DIR] [--method paper|cusum-r]
+                                                             residuals and FDI decisions for a record
     kkl-fdi detect - [--model DIR]                           a live stream on standard input
     kkl-fdi simulate --case a -o FILE.csv [--model DIR]      a Fig. 2 case as an input CSV
     kkl-fdi simulate --fault kind=bias,sensor=2,onset=5 -o FILE.csv
@@ -11,7 +12,8 @@ model was trained for. A file of any length is read and decided in blocks (memor
 An empty field or ``nan`` is a missing reading (held, counted); ``inf`` or a reading beyond
 ``kkl_fdi.observer.INVALID_ABS`` is an invalid reading, a fault of its sensor. Output CSV: ``t,
 r1..r{n_y}, dr1..dr{n_y}, detected, isolated1..isolated{n_y}, missing1.., invalid1..``. ``detect``
-prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}, "invalid": {…}, …}``;
+prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}, "invalid": {…}, "method": …,
+"thresholds": …, "threshold_values": {…}, …}``;
 with ``-`` it prints one JSON line per alarm as it happens, and the summary at the end of the input
 (or when interrupted). Errors are one line on stderr and exit status 2; nothing is written to OUTPUT
 on error.
@@ -67,19 +69,38 @@ def _atomic_csv(path: Path, header, rows: np.ndarray, fmt) -> None:
     atomic_write_bytes(Path(path), buf.getvalue().encode())
 
 
+#: ``--method`` choices: the paper's rule (τ_i, r_Δ) and the CUSUM on r_i (kkl_fdi.longrun.CLI_METHODS).
+METHODS = ("paper", "cusum-r")
+
+
 def _detector(a):
-    """The observer and the detector that ``detect`` uses: the long-run calibration of the observer's folder
-    (``thresholds_daily.json``, notebook 10) for ``--false-alarms-per-day`` or by default, else the 30-s
-    calibration of notebooks 04 and 05 (``--detection``/``--isolation`` pick its keys)."""
+    """The observer and the detector that ``detect`` uses.
+
+    The method is ``--method``, else the default saved beside the observer (``thresholds_daily.json``: the
+    best of :data:`METHODS` on the benchmark at σ = 0.02, chosen by the build), else the paper's rule.
+    Thresholds: the long-run calibration of the observer's folder (notebook 10) for
+    ``--false-alarms-per-day`` or by default; for the paper's rule without one, or with
+    ``--detection``/``--isolation``, the 30-s calibration of notebooks 04 and 05."""
     import math
 
     from .bounds import load_thresholds, thresholds_path
     from .fdi import Detector
+    if a.method is not None and a.method not in METHODS:
+        raise CLIError(f"--method: unknown method {a.method!r}; choose one of {', '.join(METHODS)}")
     model = _model_dir(a.model)
     obs = _load(model)
     explicit = a.detection is not None or a.isolation is not None
     daily = thresholds_path(model, "daily")
     per_day = a.false_alarms_per_day
+    vals = None
+    if daily.exists():
+        try:
+            vals = load_thresholds(model, "daily")
+        except ValueError as e:
+            raise CLIError(str(e)) from None
+    method = a.method or ("paper" if explicit or vals is None else vals.get("method", {}).get("default", "paper"))
+    if method == "cusum-r":
+        return obs, _cusum_detector(a, model, obs, vals, explicit, per_day)
     if per_day is not None:
         if explicit:
             raise CLIError("--false-alarms-per-day: give it or --detection/--isolation, not both")
@@ -88,10 +109,9 @@ def _detector(a):
         if not daily.exists():
             raise CLIError(f"--false-alarms-per-day: {model} has no long-run calibration ({daily.name}; saved: "
                            "none); run notebooks/10_long_horizon.ipynb for this observer")
-    if not explicit and daily.exists():
+    if not explicit and vals is not None:
         from .longrun import pick
         try:
-            vals = load_thresholds(model, "daily")
             _, cal = pick(vals, per_day)
         except ValueError as e:
             raise CLIError(str(e)) from None
@@ -100,9 +120,8 @@ def _detector(a):
             t_start = load_thresholds(model, "isolation").get("t_c", 1.0)
         det = Detector(obs, cal["tau"], cal["r_delta"], t_start)
         lo, hi = cal["measured_per_day_95ci"]
-        det.calibration = (f"long-run: {cal['false_alarms_per_day']:g} false alarm(s) per day (measured "
-                           f"{cal['measured_per_day']:.3g}, 95 % CI [{lo:.3g}, {hi:.3g}], over "
-                           f"{cal['validation_hours']:.3g} h)")
+        det.calibration = _daily_text(cal)
+        det.values = {"tau": list(cal["tau"]), "r_delta": cal["r_delta"]}
         return obs, det
     for section, nb in (("detection", "04_bounds"), ("isolation", "05_isolation")):
         if not thresholds_path(model, section).exists():
@@ -114,7 +133,43 @@ def _detector(a):
     except (ValueError, FileNotFoundError) as e:
         raise CLIError(str(e)) from None
     det.calibration = f"30-s runs: {dkey}, {ikey}"
+    det.values = {"tau": det.tau.tolist(), "r_delta": det.r_delta}
     return obs, det
+
+
+def _daily_text(cal) -> str:
+    lo, hi = cal["measured_per_day_95ci"]
+    return (f"long-run: {cal['false_alarms_per_day']:g} false alarm(s) per day (measured "
+            f"{cal['measured_per_day']:.3g}, 95 % CI [{lo:.3g}, {hi:.3g}], over {cal['validation_hours']:.3g} h)")
+
+
+def _cusum_detector(a, model, obs, vals, explicit, per_day):
+    """The CUSUM on r_i with its long-run thresholds (``cusum`` of ``thresholds_daily.json``)."""
+    import math
+
+    from .fdi import Detector
+    from .longrun import pick
+    if explicit:
+        raise CLIError("--detection/--isolation: the 30-s τ and r_Δ keys belong to --method paper")
+    if per_day is not None and not (math.isfinite(per_day) and per_day > 0):
+        raise CLIError(f"--false-alarms-per-day: must be a number > 0, got {per_day}")
+    cu = (vals or {}).get("cusum")
+    if cu is None:
+        raise CLIError(f"--method cusum-r: {model} has no long-run CUSUM calibration (the 'cusum' entry of "
+                       "thresholds_daily.json); run notebooks/10_long_horizon.ipynb for this observer")
+    if cu.get("variant") not in (None, obs.variant):
+        raise CLIError(f"--method cusum-r: the CUSUM thresholds in {model} were made for the {cu['variant']} "
+                       f"observer, not this {obs.variant} one; rerun notebooks/10_long_horizon.ipynb")
+    try:
+        _, cal = pick({"calibrations": cu["calibrations"], "default": vals["default"]}, per_day)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    t_start = float(cu.get("t_start", 1.0))
+    det = Detector(obs, np.inf, np.inf, t_start, cusum={"mu": cu["mu"], "sd": cu["sd"], "drift": cu["drift"],
+                                                        "h": cal["h"]})
+    det.calibration = _daily_text(cal)
+    det.values = {"mu": list(cu["mu"]), "sd": list(cu["sd"]), "drift": cu["drift"], "h": list(cal["h"])}
+    return det
 
 
 def _number(name, text, where):
@@ -230,8 +285,13 @@ def cmd_detect(a) -> int:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    print(json.dumps({**state.summary(), "thresholds": det.calibration}))
+    print(json.dumps({**state.summary(), **_named(det)}))
     return 0
+
+
+def _named(det) -> dict:
+    """What the summary says about the detector: the method, how its thresholds were calibrated, their values."""
+    return {"method": det.method, "thresholds": det.calibration, "threshold_values": getattr(det, "values", None)}
 
 
 def _umask() -> int:
@@ -281,12 +341,13 @@ def _detect_stream(a, obs, det) -> int:
                     if on.invalid_times.get(int(i) + 1) == t:
                         emit({"event": "invalid", "t": t, "sensor": int(i) + 1})
             if st.detected and not was_det:
+                over = st.g > det.cusum["h"] if det.cusum is not None else st.r > det.tau
                 emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(
-                    (st.r > det.tau) | (st.invalid if st.invalid is not None else False))]})
+                    over | (st.invalid if st.invalid is not None else False))]})
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
-        emit({"event": "summary", **(on.summary() if on else {"samples": 0}), "thresholds": det.calibration})
+        emit({"event": "summary", **(on.summary() if on else {"samples": 0}), **_named(det)})
         return 0
     except KeyboardInterrupt:
         _final(emit, on, "interrupted")
@@ -393,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--block", type=int, default=20000, help="samples decided at once (memory; any size "
                    "gives the same decisions)")
     d.add_argument("--model", help="observer folder (default: the observer the book build trained)")
+    d.add_argument("--method", help="the decision rule: paper (τ_i and r_Δ, the paper's) or cusum-r (CUSUM on "
+                   "r_i); default: the one the build chose from the benchmark, saved beside the observer")
     d.add_argument("--false-alarms-per-day", type=float, help="pick the long-run calibration for this many false "
                    "alarms per day (thresholds_daily.json); without it, the default long-run calibration is used "
                    "when there is one, else the 30-s thresholds")

@@ -4,6 +4,11 @@ r_i(t) = |y_i(t) − ŷ_i(t)| (eq. residual-i) and r̃_i(t_k) = |r_i(t_k) − r_
 (eq. inc_residual-i). A fault is *detected* at the first t ≥ t_start with r_i > τ_i for some i;
 sensor i is *isolated* at the first t ≥ t_start with r̃_i > r_Δ.
 
+**CUSUM on r_i** (``Detector(..., cusum=...)``, the benchmark's ``geometry-cusum-r``): the one-sided
+CUSUM g_i(t_k) = max(0, g_i(t_{k−1}) + (r_i(t_k) − μ_i)/s_i − ν) from t_start on (Page 1954), with μ_i and
+s_i the fault-free mean and standard deviation of r_i. A fault is detected at the first t with g_i > h_i
+for some i, and sensor i is isolated at the first t with g_i > h_i: one statistic does both.
+
 Three forms give identical decisions: :meth:`Detector.run` (a whole record, vectorised),
 :meth:`Detector.run_chunks` (a record of any length in blocks of samples, the filter state and the
 decisions carried from block to block, so memory stays bounded) and :meth:`Detector.online` (one
@@ -40,7 +45,7 @@ class FDIResult:
     r: np.ndarray
     dr: np.ndarray
     detected: np.ndarray          # (T,) bool, any sensor over τ_i
-    isolated: np.ndarray          # (T, n_y) bool, r̃_i over r_Δ
+    isolated: np.ndarray          # (T, n_y) bool, r̃_i over r_Δ (CUSUM: g_i over h_i)
     tau: np.ndarray
     r_delta: float
     t_start: float
@@ -50,6 +55,7 @@ class FDIResult:
     invalid: np.ndarray | None = None      # (T, n_y) bool: ±inf or absurd readings, held and flagged
     invalid_times: dict = field(default_factory=dict)
     x_hat: np.ndarray | None = None        # (T, n_x): the state estimate behind ŷ
+    g: np.ndarray | None = None            # (T, n_y): the CUSUM statistics (CUSUM detectors only)
 
     def summary(self) -> dict:
         n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
@@ -57,6 +63,31 @@ class FDIResult:
                 "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
                 "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
                 "samples_with_missing_readings": n_missing, "samples": int(np.asarray(self.t).size)}
+
+
+def lindley(e: np.ndarray, g0) -> np.ndarray:
+    """g_k = max(0, g_{k−1} + e_k) along axis 0 of e (T, n) from g_{−1} = g0 ≥ 0, without a loop over k:
+    with T_k = g0 + Σ_{m≤k} e_m, g_k = T_k − min(0, min_{j≤k} T_j)."""
+    c = np.asarray(g0, dtype=np.float64) + np.cumsum(np.asarray(e, dtype=np.float64), axis=0)
+    return c - np.minimum(0.0, np.minimum.accumulate(c, axis=0))
+
+
+def check_cusum(cusum: dict, n_y: int) -> dict:
+    """The CUSUM settings {'mu', 'sd', 'drift', 'h'} as arrays of n_y, checked (ValueError names the key)."""
+    out = {}
+    for k in ("mu", "sd", "h"):
+        if k not in cusum:
+            raise ValueError(f"cusum: missing {k!r} (need mu, sd, drift, h)")
+        v = np.broadcast_to(np.asarray(cusum[k], dtype=np.float64), (n_y,)).copy()
+        bad = np.any(np.isnan(v)) or (k != "h" and not np.all(np.isfinite(v))) or (k != "mu" and np.any(v <= 0))
+        if bad:
+            raise ValueError(f"cusum: {k} must be {'finite' if k == 'mu' else '> 0'} per sensor, got {v}")
+        out[k] = v
+    d = float(cusum.get("drift", np.nan))
+    if not d >= 0:
+        raise ValueError(f"cusum: drift must be ≥ 0, got {cusum.get('drift')}")
+    out["drift"] = d
+    return out
 
 
 def _first(t, mask):
@@ -67,7 +98,10 @@ def _first(t, mask):
 class Detector:
     """Residual evaluation for an observer with thresholds τ (per sensor) and r_Δ."""
 
-    def __init__(self, obs, tau, r_delta: float, t_start: float = 1.0):
+    def __init__(self, obs, tau, r_delta: float, t_start: float = 1.0, cusum: dict | None = None):
+        """``cusum`` ({'mu', 'sd', 'drift', 'h'}) makes it a CUSUM detector on r_i (τ and r_Δ are then unused
+        and may be ``inf``)."""
+        self.cusum = None if cusum is None else check_cusum(cusum, obs.system.n_y)
         tau = np.broadcast_to(np.asarray(tau, dtype=np.float64), (obs.system.n_y,)).copy()
         if np.any(~(tau > 0)):
             raise ValueError(f"tau: thresholds must be > 0, got {tau}")
@@ -77,6 +111,7 @@ class Detector:
             raise ValueError(f"t_start: must be ≥ 0, got {t_start}")
         self.obs, self.tau, self.r_delta, self.t_start = obs, tau, float(r_delta), float(t_start)
         self.calibration = "given thresholds"   # what the thresholds were calibrated for (set by their loader)
+        self.method = "paper" if cusum is None else "cusum-r"   # the name kkl-fdi detect --method gives it
 
     @classmethod
     def from_thresholds(cls, obs, directory, detection: str = "tau_empirical", isolation: str = "r_delta",
@@ -150,10 +185,21 @@ class Detector:
         prev = np.concatenate([state.r_last[None], r]) if state.r_last is not None else r
         dr = differentiated(prev, dt)[1:] if state.r_last is not None else differentiated(r, dt)
         live = t >= self.t_start - 1e-12
-        det = (live & np.any(r > self.tau, axis=-1)) | invalid.any(axis=-1)
-        iso = (live[:, None] & (dr > self.r_delta)) | invalid
-        if state.r_last is None:
-            iso[0] = invalid[0]
+        g = None
+        if self.cusum is not None:
+            c = self.cusum
+            g = np.zeros_like(r)
+            k0 = int(np.argmax(live)) if live.any() else r.shape[0]     # t increases: live is a suffix
+            g[k0:] = lindley((r[k0:] - c["mu"]) / c["sd"] - c["drift"], state.g if state.g is not None else 0.0)
+            over = g > c["h"]
+            det = over.any(axis=-1) | invalid.any(axis=-1)
+            iso = over | invalid
+            state.g = g[-1].copy()
+        else:
+            det = (live & np.any(r > self.tau, axis=-1)) | invalid.any(axis=-1)
+            iso = (live[:, None] & (dr > self.r_delta)) | invalid
+            if state.r_last is None:
+                iso[0] = invalid[0]
         if state.detection_time is None and det.any():
             state.detection_time = float(t[np.argmax(det)])
         for i in range(r.shape[-1]):
@@ -167,7 +213,7 @@ class Detector:
         return FDIResult(t, y_used, y_hat, r, dr, det, iso, self.tau, self.r_delta, self.t_start,
                          _first(t, det), {i + 1: _first(t, iso[:, i]) for i in range(r.shape[-1]) if iso[:, i].any()},
                          missing, invalid, {i + 1: _first(t, invalid[:, i]) for i in range(r.shape[-1])
-                                            if invalid[:, i].any()}, x_hat)
+                                            if invalid[:, i].any()}, x_hat, g)
 
     # ------------------------------------------------------------------ online
     def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:
@@ -181,6 +227,7 @@ class StreamState:
     z: np.ndarray | None = None
     y_last: np.ndarray | None = None
     r_last: np.ndarray | None = None
+    g: np.ndarray | None = None          # the CUSUM statistics at the last sample (CUSUM detectors)
     t_last: float | None = None
     dt: float | None = None
     detection_time: float | None = None
@@ -204,6 +251,7 @@ class OnlineStep:
     isolated: np.ndarray
     missing: bool
     invalid: np.ndarray | None = None   # (n_y,) bool: the sensors whose reading was invalid
+    g: np.ndarray | None = None         # (n_y,): the CUSUM statistics (CUSUM detectors)
 
 
 class OnlineDetector:
@@ -214,6 +262,7 @@ class OnlineDetector:
         self.dt = float(dt)
         self.obs = det.obs.online(dt, nan_policy=nan_policy)
         self.r_prev = None
+        self.g = np.zeros(det.obs.system.n_y)
         self.detection_time = None
         self.isolation_times: dict[int, float] = {}
         self.invalid_times: dict[int, float] = {}
@@ -229,8 +278,16 @@ class OnlineDetector:
         r = np.abs(y_used - y_hat)
         dr = np.zeros_like(r) if self.r_prev is None else np.abs(r - self.r_prev) / self.dt
         live = t_k >= self.det.t_start - 1e-12
-        detected = bool((live and (r > self.det.tau).any()) or inv.any())
-        isolated = ((dr > self.det.r_delta) & live & (self.r_prev is not None)) | inv
+        c = self.det.cusum
+        if c is not None:
+            if live:
+                self.g = np.maximum(0.0, self.g + (r - c["mu"]) / c["sd"] - c["drift"])
+            over = self.g > c["h"]
+            detected = bool(over.any() or inv.any())
+            isolated = over | inv
+        else:
+            detected = bool((live and (r > self.det.tau).any()) or inv.any())
+            isolated = ((dr > self.det.r_delta) & live & (self.r_prev is not None)) | inv
         if detected and self.detection_time is None:
             self.detection_time = float(t_k)
         for i in np.flatnonzero(isolated):
@@ -240,7 +297,7 @@ class OnlineDetector:
         self.r_prev = r
         self.n_samples += 1
         self.n_missing += int(missing)
-        return OnlineStep(r, dr, detected, isolated, missing, inv)
+        return OnlineStep(r, dr, detected, isolated, missing, inv, self.g.copy() if c is not None else None)
 
     def summary(self) -> dict:
         return {"detected_at": self.detection_time,

@@ -13,6 +13,9 @@ memory bounded) and keeps the running maxima of r_i and r̃_i at a resolution of
   quantile exceeded on average ``R·gumbel_s/86 400`` times per block, R the sensor's share of the target
   rate: half of the target goes to detection (split evenly over the sensors), half to isolation (one
   r_Δ, fitted on the block maxima of max_i r̃_i).
+* **CUSUM on r_i** (the benchmark's ``geometry-cusum-r``, standardised by the benchmark's fault-free μ_i, s_i):
+  the running maxima of its statistics g_i are kept too, and each sensor's threshold h_i is fitted the same
+  way with the whole target split over the sensors (one statistic detects and isolates).
 * **Validation** (:func:`count_events`): on records of independent seeds, every maximal run of seconds in
   which a threshold is exceeded is one false alarm. The rate per hour carries an exact (Garwood) 95 %
   Poisson interval.
@@ -143,14 +146,15 @@ def run_part(obs, spec: LongRunSpec, part: str, dt: float, progress=None) -> dic
     return run_parts(obs, spec, (part,), dt, progress)[part]
 
 
-def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None) -> dict:
+def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None, cusum: dict | None = None) -> dict:
     """Run the observer and the residual evaluation over the fault-free records of ``parts`` (simulated
     in one batch, see :func:`simulate_blocks`). Returns {part: result}; each result holds per record:
     ``r_max``, ``dr_max`` (B, bins, n_y), the maxima of r_i and r̃_i in each bin of about ``max_s``
     seconds (0 before t_start); ``err_rmse``, ``err_max`` (B, blocks), the wrapped estimation error of
     the unmeasured states in each block (phases on the circle); ``drift`` (B, blocks), the mean of the
     unwrapped phases at the block's end; ``t_bin``, ``t_block`` (end times); and the timing (simulation,
-    detection, samples; a batch's times are shared among its parts by their records)."""
+    detection, samples; a batch's times are shared among its parts by their records). With ``cusum``
+    ({'mu', 'sd', 'drift'}), also ``g_max`` (B, bins, n_y), the maxima of the CUSUM statistics on r_i."""
     from .fdi import Detector
     spec.validate()
     parts = tuple(parts)
@@ -158,22 +162,24 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None) -> dict:
     grids = {p: grid(spec, dt, p) for p in parts}
     counts = [grids[p]["n_records"] for p in parts]
     B, n_bin = sum(counts), grids[parts[0]]["n_bin"]
-    det = Detector(obs, tau=np.inf, r_delta=np.inf, t_start=spec.t_start)
+    det = Detector(obs, tau=np.inf, r_delta=np.inf, t_start=spec.t_start,
+                   cusum=None if cusum is None else {**cusum, "h": np.inf})
     states = [det.state() for _ in range(B)]
     un = [j for j in range(system.n_x) if j not in system.measured]
-    r_max, dr_max, e_rmse, e_max, drift = [], [], [], [], []
+    r_max, dr_max, g_max, e_rmse, e_max, drift = [], [], [], [], [], []
     t_sim = t_det = 0.0
     t0 = time.perf_counter()
     t_bin, t_block = [], []
-    carry_t = carry_r = carry_dr = None
+    carry_t = carry_r = carry_dr = carry_g = None
     for t, x, y in simulate_blocks(system, spec, parts, dt):
         t1 = time.perf_counter()
         t_sim += t1 - t0
-        rb, db, er, em = [], [], [], []
+        rb, db, gb, er, em = [], [], [], [], []
         for b in range(B):
             res = det.process(states[b], t, y[b])
             live = (res.t >= spec.t_start - 1e-12)[:, None]
             r, dr = np.where(live, res.r, 0.0), np.where(live, res.dr, 0.0)
+            gb.append(res.g if cusum is not None else r[:, :0])
             e = res.x_hat[:, un] - x[b][:, un]
             if system.phase_symmetric:
                 e = wrap(e)
@@ -181,14 +187,17 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None) -> dict:
             db.append(dr)
             er.append(float(np.sqrt(np.mean(e ** 2))))
             em.append(float(np.abs(e).max()))
-        r, dr = np.stack(rb), np.stack(db)
+        r, dr, g = np.stack(rb), np.stack(db), np.stack(gb)
         if carry_r is not None:           # block 0 has one sample more (t = 0): it goes to the next bin set
             r, dr = np.concatenate([carry_r, r], axis=1), np.concatenate([carry_dr, dr], axis=1)
+            g = np.concatenate([carry_g, g], axis=1)
             t = np.concatenate([carry_t, t])
         n_full = (r.shape[1] // n_bin) * n_bin
-        carry_t, carry_r, carry_dr = t[n_full:], r[:, n_full:], dr[:, n_full:]
+        carry_t, carry_r, carry_dr, carry_g = t[n_full:], r[:, n_full:], dr[:, n_full:], g[:, n_full:]
         r_max.append(np.stack([_bin_max(a[:n_full], n_bin) for a in r]))
         dr_max.append(np.stack([_bin_max(a[:n_full], n_bin) for a in dr]))
+        if cusum is not None:
+            g_max.append(np.stack([_bin_max(a[:n_full], n_bin) for a in g]))
         t_bin.append(t[:n_full][n_bin - 1::n_bin])
         e_rmse.append(er)
         e_max.append(em)
@@ -201,6 +210,8 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None) -> dict:
     arrays = {"r_max": np.concatenate(r_max, axis=1).astype(np.float32),
               "dr_max": np.concatenate(dr_max, axis=1).astype(np.float32),
               "err_rmse": np.array(e_rmse).T, "err_max": np.array(e_max).T, "drift": np.array(drift).T}
+    if cusum is not None:
+        arrays["g_max"] = np.concatenate(g_max, axis=1).astype(np.float32)
     out, a = {}, 0
     for p, n in zip(parts, counts):
         g = grids[p]
@@ -209,7 +220,9 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None) -> dict:
                   "timing": {"simulate": t_sim * n / B, "detect": t_det * n / B,
                              "samples": int(n * (g["n_samples"] + 1)), "records": n,
                              "record_s": float(g["n_samples"] * dt), "batch_records": B},
-                  "grid": g, "dt": float(dt)}
+                  "grid": g, "dt": float(dt),
+                  "cusum": None if cusum is None else {k: np.asarray(v, dtype=np.float64).tolist()
+                                                       for k, v in cusum.items()}}
         a += n
     return out
 
@@ -254,6 +267,31 @@ def calibrate(part: dict, spec: LongRunSpec) -> dict:
     hours = part["r_max"].shape[0] * part["timing"]["record_s"] / 3600.0
     return {"calibrations": out, "calibration_hours": hours,
             "extrapolation": {_key(x): DAY_S / x * 2 * n_y / (hours * 3600.0) for x in spec.targets_per_day}}
+
+
+def calibrate_cusum(part: dict, spec: LongRunSpec) -> dict:
+    """CUSUM thresholds h_i per target rate: Gumbel fits to block maxima of g_i, the target split evenly
+    over the sensors (g_i detects and isolates at once)."""
+    n_g = max(1, int(round(spec.gumbel_s / part["grid"]["bin_s"])))
+    block_s = n_g * part["grid"]["bin_s"]
+    G = block_maxima(part["g_max"], n_g)
+    n_y = G.shape[1]
+    out = {}
+    for target in spec.targets_per_day:
+        fits = [gumbel_threshold(G[:, i], target / n_y * block_s / DAY_S) for i in range(n_y)]
+        out[_key(target)] = {"false_alarms_per_day": float(target), "h": [f["level"] for f in fits],
+                             "fits": fits, "block_s": block_s}
+    return out
+
+
+def count_cusum_events(part: dict, h) -> dict:
+    """False alarms of CUSUM thresholds h_i on fault-free records (episodes of some g_i > h_i)."""
+    e = (part["g_max"] > np.asarray(h, dtype=np.float64)).any(axis=-1)
+    hours = e.shape[0] * part["timing"]["record_s"] / 3600.0
+    k = episodes(e)
+    lo, hi = poisson_interval(k, hours)
+    return {"hours": hours, "alarms": k, "per_hour": k / hours, "per_day": 24 * k / hours,
+            "per_day_95ci": [24 * lo, 24 * hi]}
 
 
 def _key(per_day: float) -> str:
@@ -301,11 +339,12 @@ def count_events(part: dict, tau, r_delta: float) -> dict:
 
 # ----------------------------------------------------------------------------------- the cost
 def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 8, n_fault_free: int = 300,
-                       seed: int = 0) -> tuple:
+                       seed: int = 0, cusum_settings: dict | None = None) -> tuple:
     """Decisions of the paper rule with each threshold setting ``{label: (tau, r_delta)}`` on records of the
     benchmark's scenario grid at noise ``sigma`` (:mod:`kkl_fdi.benchmark`, its default grid and seeds:
     the first ``n_seeds`` seeds of every cell and the first ``n_fault_free`` fault-free records are the
-    benchmark page's own records). Returns (decisions, monitored seconds per record)."""
+    benchmark page's own records). ``cusum_settings`` ({label: {'mu', 'sd', 'drift', 'h'}}) adds CUSUM
+    detectors on r_i. Returns (decisions, monitored seconds per record)."""
     import pandas as pd
 
     from . import benchmark as bm
@@ -322,6 +361,13 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
         for label, (tau, r_delta) in settings.items():
             hI = np.full(obs.system.n_y, float(r_delta))
             dec = bm.evaluate_method(src["r_geometry"], src["dr_geometry"], np.asarray(tau, float), hI, t, part, spec)
+            dec.insert(0, "method", label)
+            out.append(dec)
+        start = int(np.argmax(t >= spec.t_start - 1e-12))
+        for label, c in (cusum_settings or {}).items():
+            g = bm.cusum(src["r_geometry"], c["mu"], c["sd"], c["drift"], start)
+            h = np.asarray(c["h"], float)
+            dec = bm.evaluate_method(g, g, h, h, t, part, spec)
             dec.insert(0, "method", label)
             out.append(dec)
     dec = pd.concat(out, ignore_index=True).merge(rows_all, on="run")
@@ -347,10 +393,10 @@ def save_part(part: dict, stem, spec: LongRunSpec, observer: dict) -> None:
     from .artifacts import atomic_write_bytes, atomic_write_json
     stem = Path(stem)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: part[k] for k in ARRAYS})
+    np.savez_compressed(buf, **{k: part[k] for k in ARRAYS + ("g_max",) if k in part})
     blob = buf.getvalue()
     atomic_write_bytes(stem.with_suffix(".npz"), blob)
-    meta = {k: part[k] for k in ("part", "timing", "grid", "dt")}
+    meta = {k: part.get(k) for k in ("part", "timing", "grid", "dt", "cusum")}
     atomic_write_json(stem.with_suffix(".json"), {**meta, "spec": spec.to_dict(), "observer": observer,
                                                   "npz_sha256": hashlib.sha256(blob).hexdigest()})
 
@@ -370,7 +416,7 @@ def load_part(stem, spec: LongRunSpec | None = None, observer: dict | None = Non
     if observer is not None and meta["observer"].get("weights_sha256") != observer.get("weights_sha256"):
         raise ValueError(f"long-run part {stem}: made with another observer; rerun it")
     with np.load(npz) as z:
-        arrays = {k: z[k] for k in ARRAYS}
+        arrays = {k: z[k] for k in ARRAYS + ("g_max",) if k in z.files}
     return {**meta, **arrays}
 
 
@@ -379,10 +425,17 @@ def summarize(calib: dict, evalp: dict, spec: LongRunSpec, short: dict) -> dict:
     measured on the validation records; the same for the 30-s thresholds ``short`` ({'tau', 'r_delta'})."""
     cal = calibrate(calib, spec)
     val = {k: count_events(evalp, c["tau"], c["r_delta"]) for k, c in cal["calibrations"].items()}
-    return {"calibration": cal, "validation": val,
-            "short": {**short, "validation": count_events(evalp, short["tau"], short["r_delta"])},
-            "eval_hours": val[_key(spec.default_per_day)]["hours"], "default": _key(spec.default_per_day),
-            "timing": {"calib": calib["timing"], "eval": evalp["timing"]}}
+    out = {"calibration": cal, "validation": val,
+           "short": {**short, "validation": count_events(evalp, short["tau"], short["r_delta"])},
+           "eval_hours": val[_key(spec.default_per_day)]["hours"], "default": _key(spec.default_per_day),
+           "timing": {"calib": calib["timing"], "eval": evalp["timing"]}}
+    if "g_max" in calib and "g_max" in evalp:
+        if calib.get("cusum") != evalp.get("cusum"):
+            raise ValueError("cusum: the calibration and validation parts used other CUSUM settings; rerun them")
+        cc = calibrate_cusum(calib, spec)
+        out["cusum"] = {"settings": calib["cusum"], "calibration": cc,
+                        "validation": {k: count_cusum_events(evalp, c["h"]) for k, c in cc.items()}}
+    return out
 
 
 def daily_values(summary: dict) -> dict:
@@ -393,7 +446,43 @@ def daily_values(summary: dict) -> dict:
         out[k] = {"false_alarms_per_day": c["false_alarms_per_day"], "tau": c["tau"], "r_delta": c["r_delta"],
                   "measured_per_day": v["per_day"], "measured_per_day_95ci": v["per_day_95ci"],
                   "validation_hours": summary["validation"][k]["hours"]}
-    return {"calibrations": out, "default": summary["default"]}
+    res = {"calibrations": out, "default": summary["default"]}
+    if "cusum" in summary:
+        cu = summary["cusum"]
+        res["cusum"] = {**{k: cu["settings"][k] for k in ("mu", "sd", "drift")},
+                        "variant": summary.get("observer", {}).get("variant"),
+                        "t_start": summary.get("spec", {}).get("t_start", 1.0), "calibrations": {
+            k: {"false_alarms_per_day": c["false_alarms_per_day"], "h": c["h"],
+                "measured_per_day": cu["validation"][k]["per_day"],
+                "measured_per_day_95ci": cu["validation"][k]["per_day_95ci"],
+                "validation_hours": cu["validation"][k]["hours"]} for k, c in cu["calibration"].items()}}
+    if "method" in summary:
+        res["method"] = summary["method"]
+    return res
+
+
+#: The methods of ``kkl-fdi detect --method`` and the benchmark methods of the geometry observer they are.
+CLI_METHODS = {"paper": "geometry", "cusum-r": "geometry-cusum-r"}
+
+
+def choose_method(dec, label: str) -> dict:
+    """The detector that ``kkl-fdi detect`` uses by default: of the methods it offers (:data:`CLI_METHODS`),
+    the one with the highest isolation accuracy over every faulty record of the benchmark run ``label``
+    (then detection), at the benchmark's calibrated thresholds."""
+    import pandas as pd
+    d = dec[(dec["multiplier"] == 1.0) & (dec["kind"] != "none") & dec["method"].isin(list(CLI_METHODS.values()))]
+    if d.empty:
+        raise ValueError(f"benchmark {label}: has none of the methods {sorted(CLI_METHODS.values())}")
+    rates = d.assign(ok=d["isolated"] == d["sensor"]).groupby("method").agg(
+        isolation=("ok", "mean"), detection=("detected", "mean"), runs=("run", "size"))
+    free = dec[(dec["multiplier"] == 1.0) & (dec["kind"] == "none")].groupby("method")["fa"].mean()
+    rates = rates.join(pd.Series(free, name="fa_runs"))
+    best = rates.sort_values(["isolation", "detection"], ascending=False).index[0]
+    name = {v: k for k, v in CLI_METHODS.items()}[best]
+    return {"default": name, "benchmark": label,
+            "rule": "highest isolation accuracy (then detection) over all faulty records of the benchmark",
+            "rates": {({v: k for k, v in CLI_METHODS.items()}[m]): {c: float(r[c]) for c in rates.columns}
+                      for m, r in rates.iterrows()}}
 
 
 def pick(values: dict, per_day: float | None) -> tuple[str, dict]:
@@ -418,10 +507,12 @@ def short_thresholds(obs_dir) -> dict:
             "r_delta": float(load_thresholds(obs_dir, "isolation")["r_delta"])}
 
 
-def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_free: int) -> dict:
+def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_free: int,
+           bench: str | None = None) -> dict:
     """Calibrate on the saved calibration part, count false alarms on the validation part, and measure
     the cost of each setting on the benchmark's records; writes ``thresholds_daily.json`` beside the
-    observer, ``longrun/summary.json`` and ``longrun/cost.csv.gz``."""
+    observer, ``longrun/summary.json`` and ``longrun/cost.csv.gz``. ``bench``: the label of the benchmark
+    run (under ``root/benchmark``) whose results choose the default method (:func:`choose_method`)."""
     import gzip
     from pathlib import Path
 
@@ -436,7 +527,16 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     settings = {"30-s calibration (τ_emp, r_Δ)": (short["tau"], short["r_delta"])}
     for c in summ["calibration"]["calibrations"].values():
         settings[f"long-run, {c['false_alarms_per_day']:g} per day"] = (c["tau"], c["r_delta"])
-    dec, monitored = cost_of_thresholds(obs, settings, spec.sigma, cost_seeds, cost_fault_free, spec.seed)
+    cus = {}
+    if "cusum" in summ:
+        st = summ["cusum"]["settings"]
+        for c in summ["cusum"]["calibration"].values():
+            cus[f"CUSUM on r, long-run, {c['false_alarms_per_day']:g} per day"] = {**st, "h": c["h"]}
+    dec, monitored = cost_of_thresholds(obs, settings, spec.sigma, cost_seeds, cost_fault_free, spec.seed, cus)
+    settings = {**settings, **cus}
+    if bench is not None:
+        from .benchmark import load_results
+        summ["method"] = choose_method(load_results(Path(root) / "benchmark", bench)["decisions"], bench)
     summ["cost"] = {"seconds": time.perf_counter() - t0, "monitored_s": monitored, "seeds": int(cost_seeds),
                     "fault_free": int(cost_fault_free), "settings": list(settings)}
     summ["spec"] = spec.to_dict()
@@ -448,9 +548,25 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     return summ
 
 
-def obtain(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_free: int) -> dict:
+def cusum_from_benchmark(root, label: str, method: str = "geometry-cusum-r") -> dict:
+    """{'mu', 'sd', 'drift'} of the benchmark's CUSUM on r_i: its standardisation on the fault-free
+    calibration records of run ``label`` (``root/benchmark/<label>/calibration.json``)."""
+    import json
+    from pathlib import Path
+
+    from .artifacts import require
+    d = json.loads(require(Path(root) / "benchmark" / label / "calibration.json", "benchmark calibration").read_text())
+    if method not in d["calibration"]:
+        raise ValueError(f"benchmark {label}: its calibration has no method {method!r}")
+    c = d["calibration"][method]["D"]
+    return {"mu": list(c["mu"]), "sd": list(c["sd"]), "drift": float(d["spec"]["cusum_drift"])}
+
+
+def obtain(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_free: int,
+           bench: str | None = None) -> dict:
     """The study's summary, its validation records and its cost decisions: loaded when saved for these
-    settings and this observer, else (outside the book's workflow) computed now and saved."""
+    settings and this observer, else (outside the book's workflow) computed now and saved (with the CUSUM
+    on r_i and the choice of the default method when the benchmark run ``bench`` is saved)."""
     import json
     from pathlib import Path
 
@@ -468,9 +584,12 @@ def obtain(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
         if build_mode():
             raise RuntimeError(f"long-run study under {root / 'longrun'}: missing or made with other settings; in "
                                "the book's workflow the long_main_* jobs make it")
-        for part, res in run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"]).items():
+        cus = None
+        if bench is not None and (root / "benchmark" / f"{bench}.json").exists():
+            cus = cusum_from_benchmark(root, bench)
+        for part, res in run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"], cusum=cus).items():
             save_part(res, part_stem(root, part), spec, obs.config())
-        gather(root, obs, obs_dir, spec, cost_seeds, cost_fault_free)
+        gather(root, obs, obs_dir, spec, cost_seeds, cost_fault_free, bench if cus is not None else None)
         s = json.loads(p.read_text())
     evalp = load_part(part_stem(root, "eval"), spec, obs.config())
     dec = pd.read_csv(root / "longrun" / "cost.csv.gz")

@@ -175,7 +175,8 @@ def run_long_part(job: J.Job, log) -> None:
     A = ROOT / job.artifacts
     obs = pipeline.load_observer(job.params["variant"], A)
     spec = L.LongRunSpec.from_parameters(job.params)
-    for name, part in L.run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"]).items():
+    cus = L.cusum_from_benchmark(A, job.params["bench"])
+    for name, part in L.run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"], cusum=cus).items():
         L.save_part(part, L.part_stem(A, name), spec, obs.config())
         t = part["timing"]
         print(f"{name}: {t['records']} records of {t['record_s'] / 3600:.2f} h, {t['samples']} samples; "
@@ -189,7 +190,7 @@ def run_long_gather(job: J.Job, log) -> None:
     obs = pipeline.load_observer(job.params["variant"], A)
     spec = L.LongRunSpec.from_parameters(job.params)
     L.gather(A, obs, pipeline.observer_dir(job.params["variant"], A), spec, job.params["cost_seeds"],
-             job.params["cost_fault_free"])
+             job.params["cost_fault_free"], job.params["bench"])
 
 
 def run_limit(job: J.Job, log) -> None:
