@@ -107,6 +107,31 @@ def test_tiny_build_makes_every_page_and_artefact(repo):
     assert "".join(nb["cells"][0]["source"]).startswith("# Rössler system (x1, x2 measured): FDI benchmark")
 
 
+#: Text an executed page may carry on its standard error (each entry says why): none so far.
+STDERR_ALLOWED: tuple = ()
+
+
+def test_executed_pages_carry_no_stderr_or_warning_text(repo):
+    bad = []
+    for nb_path in sorted((repo / J.EXECUTED).glob("*.ipynb")):
+        nb = json.loads(nb_path.read_text())
+        for k, cell in enumerate(nb["cells"]):
+            for out in cell.get("outputs", []):
+                text = "".join(out.get("text", "")) if out.get("output_type") == "stream" else ""
+                if (out.get("name") == "stderr" or "Warning" in text) and not any(a in text for a in STDERR_ALLOWED):
+                    bad.append(f"{nb_path.name} cell {k}: {text[:160]!r}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_build_saves_the_default_method_and_the_cusum_calibration(repo):
+    from kkl_fdi.bounds import load_thresholds
+    vals = load_thresholds(repo / J.ART / "observers" / "geometry", "daily")
+    assert vals["method"]["default"] in ("paper", "cusum-r") and vals["method"]["benchmark"] == "sigma_0.02"
+    cu = vals["cusum"]
+    assert cu["variant"] == "geometry" and set(cu["calibrations"]) == set(vals["calibrations"])
+    assert all(len(c["h"]) == 5 and min(c["h"]) > 0 for c in cu["calibrations"].values())
+
+
 def test_second_build_executes_nothing(repo):
     before = records(repo)
     html = (repo / "_build/html/index.html").stat().st_mtime_ns

@@ -477,7 +477,7 @@ def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dic
     decisions = []
     batches = [rows.iloc[i:i + spec.chunk] for i in range(0, len(rows), spec.chunk)]
     if progress:
-        from tqdm.auto import tqdm
+        from tqdm import tqdm
         batches = tqdm(batches, desc="benchmark")
     n_t = 0
     for part in batches:

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import time
 
+# text bars (tqdm.auto warns "IProgress not found" in a kernel without ipywidgets)
 import numpy as np
 import torch
 from torch.func import jvp
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from .models import build_maps, fit_stats
 from .utils import default_device, seed_everything
