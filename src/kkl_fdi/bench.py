@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 from .data import lhs
 from .design import ObserverDesign
 from .models import build_maps, fit_stats
-from .simulate import rk4, time_grid
+from .simulate import PAPER_DT, PAPER_N_SAMPLES, PAPER_T_END, rk4, time_grid
 from .systems import kuramoto
 from .training import pde_residual, pde_residual_jacobian
 
@@ -27,7 +27,7 @@ def _best(fn, repeat: int) -> float:
     return best
 
 
-def integrators(n_traj: int = 100, n_samples: int = 4000, t_end: float = 30.0, rtol: float = 1e-8,
+def integrators(n_traj: int = 100, n_samples: int = PAPER_N_SAMPLES, t_end: float = PAPER_T_END, rtol: float = 1e-8,
                 n_ivp: int | None = None) -> dict:
     """Batched RK4 for ``n_traj`` trajectories vs ``solve_ivp`` (DOP853, one call per trajectory).
 
@@ -89,11 +89,11 @@ def pde_step(batch: int = 256, repeat: int = 3) -> dict:
             "ratio_full": t_full / t_jvp, "ratio_vmap": t_vmap / t_jvp}
 
 
-def detector_speed(obs, n_online: int = 2000, n_record: int = 4000, repeat: int = 3) -> dict:
+def detector_speed(obs, n_online: int = 2000, n_record: int = PAPER_N_SAMPLES, repeat: int = 3) -> dict:
     """Online detector cost per sample and offline detection of one record, for a trained observer."""
     from .fdi import Detector
     from .scenario import simulate_case
-    dt = obs.meta.get("dt", 30.0 / 3999)
+    dt = obs.meta.get("dt", PAPER_DT)
     sim = simulate_case(obs.system, obs.design, [], sigma=0.02, seed=0, t_end=dt * (n_record - 1), dt=dt)
     det = Detector(obs, np.ones(obs.system.n_y), 10.0)
     t_off = _best(lambda: det.run(sim["t"], sim["y"]), repeat)
@@ -107,7 +107,7 @@ def detector_speed(obs, n_online: int = 2000, n_record: int = 4000, repeat: int 
             "realtime_factor": dt / t_on, "dt": dt}
 
 
-def ukf_speed(system, n_samples: int = 400, batch: int = 100, sigma: float = 0.02, dt: float = 30.0 / 3999) -> dict:
+def ukf_speed(system, n_samples: int = 400, batch: int = 100, sigma: float = 0.02, dt: float = PAPER_DT) -> dict:
     """The UKF baseline's cost per sample: one record (as an online filter would run) and a batch of
     ``batch`` records in lock-step (as the benchmark runs it)."""
     from .scenario import simulate_case

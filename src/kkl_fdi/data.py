@@ -18,7 +18,7 @@ import numpy as np
 
 from .artifacts import atomic_save_npz, atomic_write_json, check_config, config_hash, require
 from .design import ObserverDesign
-from .simulate import rk4, time_grid
+from .simulate import PAPER_N_SAMPLES, PAPER_T_END, rk4, time_grid
 from .systems import make_system
 from .utils import check_nonneg
 
@@ -81,8 +81,8 @@ class Dataset:
                        config=cfg)
 
 
-def generate(system, design: ObserverDesign, n_traj: int, seed: int, t_end: float = 30.0,
-             n_samples: int = 4000, burn_in: float = 1.0, sigma_w: float = 0.0, sigma_v: float = 0.0,
+def generate(system, design: ObserverDesign, n_traj: int, seed: int, t_end: float = PAPER_T_END,
+             n_samples: int = PAPER_N_SAMPLES, burn_in: float = 1.0, sigma_w: float = 0.0, sigma_v: float = 0.0,
              noise_seed: int | None = None, x0=None, device=None) -> Dataset:
     """Simulate ``n_traj`` trajectories from LHS initial conditions (or the given ``x0``).
 

@@ -5,7 +5,7 @@ import numpy as np
 
 from .data import lhs
 from .faults import apply, make_faults
-from .simulate import rk4
+from .simulate import PAPER_DT, PAPER_T_END, rk4
 from .utils import check_nonneg
 
 #: Initial conditions of fault scenarios are drawn from LHS seeds offset by this, away from the
@@ -13,7 +13,7 @@ from .utils import check_nonneg
 IC_SEED_OFFSET = 10_000
 
 
-def simulate_case(system, design, faults, sigma: float = 0.02, seed: int = 0, t_end: float = 30.0,
+def simulate_case(system, design, faults, sigma: float = 0.02, seed: int = 0, t_end: float = PAPER_T_END,
                   dt: float | None = None, x0=None) -> dict:
     """Simulate ẋ = f(x) + w and y = φ ⊙ (h(x) + v + ζ) on a grid of spacing ``dt`` (the model's).
 
@@ -22,7 +22,7 @@ def simulate_case(system, design, faults, sigma: float = 0.02, seed: int = 0, t_
     """
     check_nonneg("sigma", sigma)
     if dt is None:
-        dt = 30.0 / 3999
+        dt = PAPER_DT
     if not dt > 0:
         raise ValueError(f"dt: must be > 0, got {dt}")
     if not t_end > 2 * dt:

@@ -11,8 +11,13 @@ import numpy as np
 
 from .utils import default_device, time_steps
 
+#: The paper's time grid (Sec. IV-B): 4000 samples on [0, 30] s, so the sample spacing is 30/3999 s.
+PAPER_T_END = 30.0
+PAPER_N_SAMPLES = 4000
+PAPER_DT = PAPER_T_END / (PAPER_N_SAMPLES - 1)
 
-def time_grid(t_end: float = 30.0, n_samples: int = 4000, t_start: float = 0.0) -> np.ndarray:
+
+def time_grid(t_end: float = PAPER_T_END, n_samples: int = PAPER_N_SAMPLES, t_start: float = 0.0) -> np.ndarray:
     """``n_samples`` equally spaced times on [t_start, t_end] (the paper: 4000 points on [0, 30])."""
     if int(n_samples) < 2:
         raise ValueError(f"n_samples: need at least 2 samples, got {n_samples}")
