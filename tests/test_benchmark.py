@@ -9,27 +9,10 @@ from kkl_fdi.utils import wrap
 
 
 # ------------------------------------------------------------------------------ metrics
-def test_detection_delay_on_known_sequence():
-    t = np.arange(10) * 0.5
-    alarm = np.array([0, 1, 0, 0, 0, 0, 1, 1, 0, 0], bool)   # an early alarm at 0.5 s, then 3.0 s
-    assert bm.detection_delay(alarm, t, onset=2.0, window=2.0) == pytest.approx(1.0)
-    assert bm.detection_delay(alarm, t, onset=2.0, window=0.5) is None   # 3.0 s is outside [2, 2.5]
-    assert bm.detection_delay(alarm, t, onset=0.5, window=1.0) == pytest.approx(0.0)
-    assert bm.first_alarm(alarm, t, 3.5) == pytest.approx(3.5)
-
-
-def test_false_alarm_rates_on_known_sequences():
-    a = np.zeros((4, 3600), bool)                 # 4 runs of 3600 samples of 0.25 s: 1 h in all
-    a[0, 10:20] = True                            # one episode
-    a[1, [5, 100, 101, 2000]] = True              # three episodes
-    r = bm.false_alarm_rates(a, dt=0.25)
-    assert r["per_run"] == pytest.approx(0.5)
-    assert r["episodes"] == 4
-    assert r["hours"] == pytest.approx(1.0)
-    assert r["per_hour"] == pytest.approx(4.0)
+def test_alarm_episodes_count_rising_edges():
     assert bm.alarm_episodes(np.array([1, 1, 0, 1], bool)) == 2
-    with pytest.raises(ValueError, match="alarms"):
-        bm.false_alarm_rates(np.zeros(5, bool), 0.1)
+    assert bm.alarm_episodes(np.array([0, 0, 1, 1, 1, 0, 0, 1], bool)) == 2
+    assert bm.alarm_episodes(np.zeros(0, bool)) == 0
 
 
 def test_confusion_matrix_counts():

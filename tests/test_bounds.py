@@ -72,9 +72,9 @@ def test_r_delta_equals_spike_slope():
 
 def test_r_delta_bad_t_c():
     t = np.arange(10) * 0.1
-    with pytest.raises(ValueError, match="t_c"):
+    with pytest.raises(ValueError, match=r"^t_c:"):
         bounds.r_delta(np.zeros((1, 10, 2)), t, t_c=5.0)
-    with pytest.raises(ValueError, match="t_c"):
+    with pytest.raises(ValueError, match=r"^t_c:"):
         bounds.r_delta(np.zeros((1, 10, 2)), t, t_c=-1.0)
 
 

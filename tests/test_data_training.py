@@ -174,9 +174,9 @@ def test_observer_rejects_bad_records(system, design):
     ds = small(system, design)
     T, Ts, *_ = _tiny_train(system, design, ds, "paper")
     obs = KKLObserver(system, design, "paper", T, Ts)
-    with pytest.raises(ValueError, match="t"):
+    with pytest.raises(ValueError, match=r"^t:"):
         obs.estimate(ds.t[::-1], ds.y[0])
-    with pytest.raises(ValueError, match="y"):
+    with pytest.raises(ValueError, match=r"^y:"):
         obs.estimate(ds.t, ds.y[0, :, :4])
     with pytest.raises(ValueError, match="variant"):
         KKLObserver(system, design, "lstm", T, Ts)

@@ -74,9 +74,9 @@ def test_online_step_equals_whole_record_filter(design, rng):
 
 
 def test_filter_bad_inputs(design):
-    with pytest.raises(ValueError, match="y"):
+    with pytest.raises(ValueError, match=r"^y:"):
         design.filter(np.zeros((1, 5)), 0.01)
-    with pytest.raises(ValueError, match="dt"):
+    with pytest.raises(ValueError, match=r"^dt:"):
         design.filter(np.zeros((4, 5)), 0.0)
     with pytest.raises(ValueError, match="z0"):
         design.filter(np.zeros((4, 5)), 0.01, z0="bogus")

@@ -283,35 +283,10 @@ def cusum(u: np.ndarray, mu, sd, drift: float, start: int = 0) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------- metrics
-def first_alarm(alarm: np.ndarray, t: np.ndarray, t_from: float, t_to: float = np.inf):
-    """First time in [t_from, t_to] at which the boolean sequence ``alarm`` (T,) is true, else None."""
-    m = (t >= t_from - 1e-12) & (t <= t_to + 1e-12) & np.asarray(alarm, bool)
-    idx = np.flatnonzero(m)
-    return float(t[idx[0]]) if idx.size else None
-
-
-def detection_delay(alarm, t, onset: float, window: float):
-    """Delay from ``onset`` to the first alarm within ``window`` s after it; None if missed."""
-    ta = first_alarm(alarm, t, onset, onset + window)
-    return None if ta is None else ta - onset
-
-
 def alarm_episodes(alarm) -> int:
     """Number of alarm episodes (rising edges, an alarm at the first sample counts as one)."""
     a = np.asarray(alarm, bool).astype(np.int8)
     return int(a[0] + np.sum(np.diff(a) == 1)) if a.size else 0
-
-
-def false_alarm_rates(alarms: np.ndarray, dt: float) -> dict:
-    """From fault-free alarm sequences (runs, T): the fraction of runs with any alarm, and alarm
-    episodes per hour of monitored time."""
-    alarms = np.asarray(alarms, bool)
-    if alarms.ndim != 2:
-        raise ValueError(f"alarms: expected (runs, T), got shape {alarms.shape}")
-    hours = alarms.shape[0] * alarms.shape[1] * dt / 3600.0
-    episodes = sum(alarm_episodes(a) for a in alarms)
-    return {"per_run": float(alarms.any(axis=1).mean()), "per_hour": episodes / hours if hours else np.nan,
-            "episodes": int(episodes), "hours": hours}
 
 
 def confusion_matrix(true_sensor, isolated, n_y: int) -> pd.DataFrame:
