@@ -60,9 +60,11 @@ def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74
     rows.append(("τ_i from eq. (taui) detects faults (\"computed using tight inequalities\")",
                  f"τ_i as printed = {max(det['tau_printed']):.3g} rad, corrected = {max(det['tau']):.3g} rad, "
                  f"vs largest fault-free residual ≈ {max(det['tau_empirical']):.3g} rad (empirical τ)", ok))
-    e = estimation_errors(pipeline.load_observer(v, artifacts), pipeline.load_dataset("test_noisy", artifacts))
+    ds = pipeline.load_dataset("test_noisy", artifacts)
+    e = estimation_errors(pipeline.load_observer(v, artifacts), ds)
     ok = e["median"] < 0.1 and e["p95"] < 0.5
     rows.append(("estimation stays stable under noise (Fig. 1)",
-                 f"median wrapped error {e['median']:.3f} rad, p95 {e['p95']:.3f} rad over 100 noisy test runs", ok))
+                 f"median wrapped error {e['median']:.3f} rad, p95 {e['p95']:.3f} rad over {len(ds.y)} noisy test runs",
+                 ok))
     return rows
 
