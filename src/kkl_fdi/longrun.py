@@ -465,23 +465,37 @@ def daily_values(summary: dict) -> dict:
 CLI_METHODS = {"paper": "geometry", "cusum-r": "geometry-cusum-r"}
 
 
-def choose_method(dec, label: str) -> dict:
-    """The detector that ``kkl-fdi detect`` uses by default: of the methods it offers (:data:`CLI_METHODS`),
+def choose_method(dec, label: str, validation: dict | None = None, target: float | None = None) -> dict:
+    """The detector that ``kkl-fdi detect`` uses by default, of the methods it offers (:data:`CLI_METHODS`).
+
+    A method qualifies when its default long-run thresholds hold their target on the validation records:
+    the 95 % interval of its measured false alarms per day reaches down to ``target`` (``validation``:
+    {method: {'per_day', 'per_day_95ci'}}; without it every method qualifies). Of those, the default is
     the one with the highest isolation accuracy over every faulty record of the benchmark run ``label``
-    (then detection), at the benchmark's calibrated thresholds."""
+    (then detection), at the benchmark's calibrated thresholds; when none qualifies, the one with the
+    fewest false alarms per day."""
     import pandas as pd
     d = dec[(dec["multiplier"] == 1.0) & (dec["kind"] != "none") & dec["method"].isin(list(CLI_METHODS.values()))]
     if d.empty:
         raise ValueError(f"benchmark {label}: has none of the methods {sorted(CLI_METHODS.values())}")
+    name = {v: k for k, v in CLI_METHODS.items()}
     rates = d.assign(ok=d["isolated"] == d["sensor"]).groupby("method").agg(
         isolation=("ok", "mean"), detection=("detected", "mean"), runs=("run", "size"))
     free = dec[(dec["multiplier"] == 1.0) & (dec["kind"] == "none")].groupby("method")["fa"].mean()
     rates = rates.join(pd.Series(free, name="fa_runs"))
-    best = rates.sort_values(["isolation", "detection"], ascending=False).index[0]
-    name = {v: k for k, v in CLI_METHODS.items()}[best]
-    return {"default": name, "benchmark": label,
-            "rule": "highest isolation accuracy (then detection) over all faulty records of the benchmark",
-            "rates": {({v: k for k, v in CLI_METHODS.items()}[m]): {c: float(r[c]) for c in rates.columns}
+    rates.index = [name[m] for m in rates.index]
+    if validation is not None:
+        rates["per_day"] = [validation[m]["per_day"] if m in validation else float("inf") for m in rates.index]
+        rates["holds_target"] = [m in validation and validation[m]["per_day_95ci"][0] <= target for m in rates.index]
+    else:
+        rates["holds_target"] = True
+    ok = rates[rates["holds_target"]]
+    best = (ok.sort_values(["isolation", "detection"], ascending=False).index[0] if len(ok)
+            else rates.sort_values("per_day").index[0])
+    return {"default": str(best), "benchmark": label, "target_per_day": target,
+            "rule": "of the methods whose long-run thresholds hold their daily target on the validation records, "
+                    "the highest isolation accuracy (then detection) over all faulty records of the benchmark",
+            "rates": {m: {c: (bool(v) if c == "holds_target" else float(v)) for c, v in r.items()}
                       for m, r in rates.iterrows()}}
 
 
@@ -536,7 +550,12 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     settings = {**settings, **cus}
     if bench is not None:
         from .benchmark import load_results
-        summ["method"] = choose_method(load_results(Path(root) / "benchmark", bench)["decisions"], bench)
+        k = summ["default"]
+        val = {"paper": summ["validation"][k]["any"]}
+        if "cusum" in summ:
+            val["cusum-r"] = summ["cusum"]["validation"][k]
+        summ["method"] = choose_method(load_results(Path(root) / "benchmark", bench)["decisions"], bench, val,
+                                       spec.default_per_day)
     summ["cost"] = {"seconds": time.perf_counter() - t0, "monitored_s": monitored, "seeds": int(cost_seeds),
                     "fault_free": int(cost_fault_free), "settings": list(settings)}
     summ["spec"] = spec.to_dict()
