@@ -445,13 +445,18 @@ def test_long_run_study_saves_calibrations_with_their_target_and_rate(daily_mode
     assert len(dec["method"].unique()) == 4
 
 
-def test_cli_false_alarms_per_day_picks_a_calibration_or_refuses(daily_model, model, tmp_path, capsys):
-    d, obs, summ, _ = daily_model
+def _bias_record(model_dir, tmp_path, capsys):
+    """An input CSV (a bias of 3 on sensor 2 at 5 s, noise-free) made by the CLI, and an output path."""
     src = tmp_path / "in.csv"
     assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=3", "-o", str(src),
-                 "--model", str(d), "--t-end", "8", "--sigma", "0"]) == 0
+                 "--model", str(model_dir), "--t-end", "8", "--sigma", "0"]) == 0
     capsys.readouterr()
-    out = tmp_path / "o.csv"
+    return src, tmp_path / "o.csv"
+
+
+def test_cli_false_alarms_per_day_picks_a_calibration_or_refuses(daily_model, model, tmp_path, capsys):
+    d, obs, summ, _ = daily_model
+    src, out = _bias_record(d, tmp_path, capsys)
     assert main(["detect", str(src), "-o", str(out), "--model", str(d)]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["thresholds"].startswith("long-run: 1 false alarm(s) per day")
@@ -531,11 +536,7 @@ def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, caps
     vals = load_thresholds(d, "daily")
     chosen = vals["method"]["default"]
     assert chosen in ("paper", "cusum-r") and set(vals["method"]["rates"]) == {"paper", "cusum-r"}
-    src = tmp_path / "in.csv"
-    assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=3", "-o", str(src),
-                 "--model", str(d), "--t-end", "8", "--sigma", "0"]) == 0
-    capsys.readouterr()
-    out = tmp_path / "o.csv"
+    src, out = _bias_record(d, tmp_path, capsys)
     assert main(["detect", str(src), "-o", str(out), "--model", str(d)]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["method"] == chosen and res["thresholds"].startswith("long-run: 1 false alarm(s) per day")
