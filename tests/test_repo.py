@@ -1,5 +1,6 @@
 """The conventions of the repository: its citation file, and the lint and strip checks of CI."""
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -49,3 +50,21 @@ def test_lint_passes_here_and_fails_on_a_notebook_with_outputs(tmp_path):
     shutil.copy2(ROOT / "notebooks" / "06_fault_case.ipynb", nb_path)
     (repo / "src" / "kkl_fdi" / "faults.py").write_text((ROOT / "src/kkl_fdi/faults.py").read_text() + "\nimport os\n")
     assert subprocess.run(lint, capture_output=True, text=True).returncode == 1
+
+
+def test_every_artefact_kind_names_what_makes_it():
+    """A missing artefact's error names the notebook or job that makes it: every kind passed to
+    artifacts.require in the package has an entry in artifacts.MAKERS."""
+    from kkl_fdi.artifacts import MAKERS
+    kinds = set()
+    for f in (ROOT / "src" / "kkl_fdi").rglob("*.py"):
+        kinds |= set(re.findall(r'require\(.*,\s*"([^"]+)"\)', f.read_text()))
+    assert {"observer", "benchmark", "dataset"} <= kinds, kinds       # the scan finds the calls
+    assert kinds <= set(MAKERS), sorted(kinds - set(MAKERS))
+
+
+def test_readme_layout_lists_every_module():
+    row = next(line for line in (ROOT / "README.md").read_text().splitlines() if line.startswith("| `src/kkl_fdi/`"))
+    listed = set(re.findall(r"`([a-z_]+)`", row))
+    modules = {p.stem for p in (ROOT / "src" / "kkl_fdi").glob("*.py") if p.stem != "__init__"}
+    assert modules <= listed, sorted(modules - listed)

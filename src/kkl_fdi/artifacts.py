@@ -23,6 +23,8 @@ MAKERS = {
     "fault case": "notebooks/06_fault_case.ipynb for that case",
     "benchmark": "notebooks/09_benchmark.ipynb (make book: its benchmark jobs)",
     "benchmark calibration": "the benchmark's calibration job (make book)",
+    "long-run part": "notebooks/10_long_horizon.ipynb (make book: its long_main_records job)",
+    "limit study": "notebooks/11_limit.ipynb (make book: its limit_main job)",
 }
 
 
