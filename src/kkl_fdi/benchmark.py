@@ -271,14 +271,11 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
 
 def cusum(u: np.ndarray, mu, sd, drift: float, start: int = 0) -> np.ndarray:
     """One-sided CUSUM along axis −2 of u (…, T, n): g_k = max(0, g_{k−1} + (u_k − μ)/sd − ν), g = 0
-    before sample ``start``."""
-    u = np.asarray(u, dtype=np.float64)
-    e = (u - np.asarray(mu)) / np.asarray(sd) - drift
+    before sample ``start`` (computed by :func:`kkl_fdi.fdi.lindley`, the detector's own recursion)."""
+    from .fdi import lindley
+    e = (np.asarray(u, dtype=np.float64) - np.asarray(mu)) / np.asarray(sd) - drift
     g = np.zeros_like(e)
-    acc = np.zeros(e.shape[:-2] + e.shape[-1:])
-    for k in range(start, e.shape[-2]):
-        acc = np.maximum(0.0, acc + e[..., k, :])
-        g[..., k, :] = acc
+    g[..., start:, :] = np.moveaxis(lindley(np.moveaxis(e[..., start:, :], -2, 0), 0.0), 0, -2)
     return g
 
 

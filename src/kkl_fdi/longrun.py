@@ -288,9 +288,13 @@ def count_cusum_events(part: dict, h) -> dict:
     """False alarms of CUSUM thresholds h_i on fault-free records (episodes of some g_i > h_i)."""
     e = (part["g_max"] > np.asarray(h, dtype=np.float64)).any(axis=-1)
     hours = e.shape[0] * part["timing"]["record_s"] / 3600.0
-    k = episodes(e)
+    return {"hours": hours, **_alarm_rate(episodes(e), hours)}
+
+
+def _alarm_rate(k: int, hours: float) -> dict:
+    """k false alarms over ``hours``: the count, the rates per hour and per day, their 95 % intervals."""
     lo, hi = poisson_interval(k, hours)
-    return {"hours": hours, "alarms": k, "per_hour": k / hours, "per_day": 24 * k / hours,
+    return {"alarms": k, "per_hour": k / hours, "per_hour_95ci": [lo, hi], "per_day": 24 * k / hours,
             "per_day_95ci": [24 * lo, 24 * hi]}
 
 
@@ -326,10 +330,7 @@ def count_events(part: dict, tau, r_delta: float) -> dict:
     hours = det.shape[0] * part["timing"]["record_s"] / 3600.0
     out = {"hours": hours}
     for name, e in (("detection", det), ("isolation", iso), ("any", det | iso)):
-        k = episodes(e)
-        lo, hi = poisson_interval(k, hours)
-        out[name] = {"alarms": k, "per_hour": k / hours, "per_hour_95ci": [lo, hi], "per_day": 24 * k / hours,
-                     "per_day_95ci": [24 * lo, 24 * hi]}
+        out[name] = _alarm_rate(episodes(e), hours)
     n30 = max(1, int(round(30.0 / part["grid"]["bin_s"])))
     full = (det.shape[1] // n30) * n30
     runs = (det | iso)[:, :full].reshape(det.shape[0], -1, n30).any(axis=-1)
