@@ -271,8 +271,8 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
 
 def cusum(u: np.ndarray, mu, sd, drift: float, start: int = 0) -> np.ndarray:
     """One-sided CUSUM along axis −2 of u (…, T, n): g_k = max(0, g_{k−1} + (u_k − μ)/sd − ν), g = 0
-    before sample ``start`` (computed by :func:`kkl_fdi.fdi.lindley`, the detector's own recursion)."""
-    from .fdi import lindley
+    before sample ``start`` (computed by :func:`kkl_fdi.utils.lindley`, the detector's own recursion)."""
+    from .utils import lindley
     e = (np.asarray(u, dtype=np.float64) - np.asarray(mu)) / np.asarray(sd) - drift
     g = np.zeros_like(e)
     g[..., start:, :] = np.moveaxis(lindley(np.moveaxis(e[..., start:, :], -2, 0), 0.0), 0, -2)

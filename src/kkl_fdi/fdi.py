@@ -27,6 +27,7 @@ import numpy as np
 
 from .bounds import differentiated, load_thresholds
 from .observer import screen, uniform_dt
+from .utils import lindley  # noqa: F401  (the CUSUM recursion; kept importable from here)
 
 
 def residuals(obs, t, y) -> np.ndarray:
@@ -63,13 +64,6 @@ class FDIResult:
                 "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
                 "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
                 "samples_with_missing_readings": n_missing, "samples": int(np.asarray(self.t).size)}
-
-
-def lindley(e: np.ndarray, g0) -> np.ndarray:
-    """g_k = max(0, g_{k−1} + e_k) along axis 0 of e (T, n) from g_{−1} = g0 ≥ 0, without a loop over k:
-    with T_k = g0 + Σ_{m≤k} e_m, g_k = T_k − min(0, min_{j≤k} T_j)."""
-    c = np.asarray(g0, dtype=np.float64) + np.cumsum(np.asarray(e, dtype=np.float64), axis=0)
-    return c - np.minimum(0.0, np.minimum.accumulate(c, axis=0))
 
 
 def check_cusum(cusum: dict, n_y: int) -> dict:

@@ -50,3 +50,10 @@ def time_steps(t) -> np.ndarray:
     if np.any(d <= 0):
         raise ValueError("t: must be strictly increasing")
     return d
+
+
+def lindley(e: np.ndarray, g0) -> np.ndarray:
+    """g_k = max(0, g_{k−1} + e_k) along axis 0 of e (T, n) from g_{−1} = g0 ≥ 0, without a loop over k:
+    with T_k = g0 + Σ_{m≤k} e_m, g_k = T_k − min(0, min_{j≤k} T_j)."""
+    c = np.asarray(g0, dtype=np.float64) + np.cumsum(np.asarray(e, dtype=np.float64), axis=0)
+    return c - np.minimum(0.0, np.minimum.accumulate(c, axis=0))
