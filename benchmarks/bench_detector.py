@@ -46,7 +46,7 @@ def main():
     ap.add_argument("--block", type=int, default=20000)
     ap.add_argument("--model", default=None, help="observer folder (default: the book's default observer)")
     a = ap.parse_args()
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     from kkl_fdi.fdi import Detector
     model = Path(a.model) if a.model else pipeline.observer_dir(pipeline.default_variant())
     obs = pipeline.load_observer(None) if a.model is None else __import__("kkl_fdi").KKLObserver.load(model)

@@ -9,14 +9,14 @@
 import argparse
 import json
 
-from kkl_fdi import bench
+from kkl_fdi.book import timing
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--n-ivp", type=int, default=20, help="trajectories timed with solve_ivp (scaled to 100)")
 ap.add_argument("--batch", type=int, default=256)
 a = ap.parse_args()
-integ = bench.integrators(n_ivp=a.n_ivp)
-pde = bench.pde_step(batch=a.batch)
+integ = timing.integrators(n_ivp=a.n_ivp)
+pde = timing.pde_step(batch=a.batch)
 print(f"RK4, 100 traj x 4000 steps: {integ['rk4_s']:.2f} s; solve_ivp (DOP853, rtol {integ['rtol']:g}): "
       f"{integ['solve_ivp_s']:.1f} s -> ratio {integ['ratio']:.1f}x (goal >= 5x)")
 print(f"PDE step, batch {pde['batch']}: JVP {1e3 * pde['jvp_s']:.1f} ms; full batch Jacobian "

@@ -68,7 +68,7 @@ def main():
     ap.add_argument("--full", action="store_true", help="also train whole observers (minutes each)")
     ap.add_argument("--epochs", type=int, default=40)
     a = ap.parse_args()
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     from kkl_fdi.observer import KKLObserver, estimation_errors
     from kkl_fdi.training import train
     system, design, _ = pipeline.load_setup(a.artifacts)

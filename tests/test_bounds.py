@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from kkl_fdi import KKLObserver, ObserverDesign, bounds, lipschitz
+from kkl_fdi import KKLObserver, ObserverDesign, artifacts, bounds, lipschitz
 from kkl_fdi.data import generate
 from kkl_fdi.models import mlp
 from kkl_fdi.training import train
@@ -107,13 +107,13 @@ def test_thresholds_bad_input_and_config_refusal(system, design, tmp_path):
     with pytest.raises(ValueError, match="w_bar"):
         bounds.detection_constants(obs, ds, ds, lip, 0.1, -1.0)
     with pytest.raises(ValueError, match="directory"):
-        bounds.save_thresholds(tmp_path / "nowhere", "detection", {}, {})
+        artifacts.save_thresholds(tmp_path / "nowhere", "detection", {}, {})
     obs.save(tmp_path / "obs")
-    bounds.save_thresholds(tmp_path / "obs", "detection", {"tau": [1.0]}, {"sigma_v": 0.02})
-    bounds.save_thresholds(tmp_path / "obs", "isolation", {"r_delta": 3.0}, {"t_c": 1.0})
-    assert bounds.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.02}) == {"tau": [1.0]}
-    assert bounds.load_thresholds(tmp_path / "obs", "isolation")["r_delta"] == 3.0
+    artifacts.save_thresholds(tmp_path / "obs", "detection", {"tau": [1.0]}, {"sigma_v": 0.02})
+    artifacts.save_thresholds(tmp_path / "obs", "isolation", {"r_delta": 3.0}, {"t_c": 1.0})
+    assert artifacts.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.02}) == {"tau": [1.0]}
+    assert artifacts.load_thresholds(tmp_path / "obs", "isolation")["r_delta"] == 3.0
     with pytest.raises(ValueError, match="sigma_v"):
-        bounds.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.05})
+        artifacts.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.05})
     with pytest.raises(FileNotFoundError, match="thresholds"):
-        bounds.load_thresholds(tmp_path, "detection")
+        artifacts.load_thresholds(tmp_path, "detection")

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from kkl_fdi import KKLObserver, pipeline
+from kkl_fdi import KKLObserver, artifacts
 from kkl_fdi.artifacts import MissingArtifactError, atomic_dir
+from kkl_fdi.book import pipeline
 from kkl_fdi.data import Dataset, generate
 from kkl_fdi.models import build_maps, fit_stats
 from kkl_fdi.training import pde_residual, pde_residual_jacobian, train
@@ -184,7 +185,6 @@ def test_observer_rejects_bad_records(system, design):
 
 def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(system, design, tmp_path,
                                                                               monkeypatch):
-    from kkl_fdi import bounds
     root = tmp_path / "art"
     pipeline.save_setup(system, design, root)
     for name, seed in (("train", 1), ("val", 3)):
@@ -201,11 +201,11 @@ def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(s
     assert pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})[1] == "trained"
     # thresholds name the weights they were computed for; new weights make them stale
     d = pipeline.observer_dir("paper", root)
-    bounds.save_thresholds(d, "detection", {"tau": [1.0]}, {"observer": KKLObserver.load(d).config()})
-    assert bounds.load_thresholds(d, "detection") == {"tau": [1.0]}
+    artifacts.save_thresholds(d, "detection", {"tau": [1.0]}, {"observer": KKLObserver.load(d).config()})
+    assert artifacts.load_thresholds(d, "detection") == {"tau": [1.0]}
     pipeline.obtain_observer("paper", root, **{**kw, "epochs": 3})
     with pytest.raises(ValueError, match="other weights"):
-        bounds.load_thresholds(d, "detection")
+        artifacts.load_thresholds(d, "detection")
     # weights replaced behind the configuration's back are refused
     (d / "weights.pt").write_bytes((d / "weights.pt").read_bytes() + b"\0")
     with pytest.raises(ValueError, match="weights.pt is not the file"):

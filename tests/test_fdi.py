@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from kkl_fdi import KKLObserver, ObserverDesign, bounds, kuramoto
+from kkl_fdi import KKLObserver, ObserverDesign, artifacts, kuramoto
 from kkl_fdi.cli import main
 from kkl_fdi.data import generate
 from kkl_fdi.faults import FIG2_CASES, Fault, apply, make_faults
@@ -95,8 +95,8 @@ def model(tmp_path_factory):
     r = np.abs(clean["y"] - obs.estimate(clean["t"], clean["y"]).y_hat)[clean["t"] >= 1.0]
     tau = (3 * r.max(0) + 0.05).tolist()
     dr = np.abs(np.diff(r, axis=0)).max() / ds.dt
-    bounds.save_thresholds(d / "obs", "detection", {"tau_empirical": tau, "tau_printed": tau, "tau": tau}, {})
-    bounds.save_thresholds(d / "obs", "isolation", {"r_delta": 3 * dr + 5.0, "r_delta_paper": 3 * dr + 5.0,
+    artifacts.save_thresholds(d / "obs", "detection", {"tau_empirical": tau, "tau_printed": tau, "tau": tau}, {})
+    artifacts.save_thresholds(d / "obs", "isolation", {"r_delta": 3 * dr + 5.0, "r_delta_paper": 3 * dr + 5.0,
                                                     "t_c": 1.0}, {})
     return d / "obs", obs
 
@@ -432,7 +432,7 @@ def daily_model(model, tmp_path_factory):
 
 
 def test_long_run_study_saves_calibrations_with_their_target_and_rate(daily_model):
-    from kkl_fdi.bounds import load_thresholds
+    from kkl_fdi.artifacts import load_thresholds
     d, obs, summ, dec = daily_model
     vals = load_thresholds(d, "daily")
     assert vals["default"] == "1"
@@ -503,7 +503,7 @@ def cusum_model(model, tmp_path_factory):
 
 
 def test_cusum_detector_is_the_same_whole_in_blocks_and_online(cusum_model):
-    from kkl_fdi.bounds import load_thresholds
+    from kkl_fdi.artifacts import load_thresholds
     from kkl_fdi.fdi import lindley
     d, obs, summ, _ = cusum_model
     cu = load_thresholds(d, "daily")["cusum"]
@@ -531,7 +531,7 @@ def test_cusum_detector_is_the_same_whole_in_blocks_and_online(cusum_model):
 
 
 def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, capsys):
-    from kkl_fdi.bounds import load_thresholds, thresholds_path
+    from kkl_fdi.artifacts import load_thresholds, thresholds_path
     d, obs, summ, _ = cusum_model
     vals = load_thresholds(d, "daily")
     chosen = vals["method"]["default"]

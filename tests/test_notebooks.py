@@ -10,7 +10,7 @@ def test_select_cells_keeps_the_cells_of_one_kind(tmp_path):
     """The kind tags: a phase chain drops the general-system cells and vice versa; untagged cells stay."""
     import nbformat
 
-    from kkl_fdi.book import KIND_TAGS, select_cells
+    from kkl_fdi.book.pages import KIND_TAGS, select_cells
     src = ROOT / "notebooks" / "03_observer.ipynb"
     cells = nbformat.read(str(src), as_version=4).cells
     tags = [set(c.metadata.get("tags", [])) for c in cells]

@@ -92,8 +92,8 @@ def test_rk4_bad_inputs(system):
 
 def test_variants_for_a_system_and_chain_kind():
     """The geometry-aware observer applies only to phase networks; the book keeps cells by that kind."""
-    from kkl_fdi.book import chain_kind, system_kind
-    from kkl_fdi.pipeline import variants_for
+    from kkl_fdi.book.pages import chain_kind, system_kind
+    from kkl_fdi.book.pipeline import variants_for
     from kkl_fdi.systems import kuramoto, rossler
     assert variants_for(kuramoto("authors")) == ["paper", "geometry"]
     assert variants_for(rossler()) == ["paper"]

@@ -124,7 +124,7 @@ def test_executed_pages_carry_no_stderr_or_warning_text(repo):
 
 
 def test_the_build_saves_the_default_method_and_the_cusum_calibration(repo):
-    from kkl_fdi.bounds import load_thresholds
+    from kkl_fdi.artifacts import load_thresholds
     vals = load_thresholds(repo / J.ART / "observers" / "geometry", "daily")
     assert vals["method"]["default"] in ("paper", "cusum-r") and vals["method"]["benchmark"] == "sigma_0.02"
     cu = vals["cusum"]
@@ -169,7 +169,7 @@ def test_fig2_case_parameters_rerun_that_case_and_its_readers(repo):
         runs.write_text(old)
 
 
-@pytest.mark.parametrize("module", ["fdi.py", "plotting.py"])
+@pytest.mark.parametrize("module", ["fdi.py", "book/plotting.py"])
 def test_library_edits_do_not_retrain(repo, module):
     with edited(repo / "src/kkl_fdi" / module, "\n# an edit\n"):
         jobs = would_run(repo)
@@ -308,9 +308,9 @@ def test_job_inputs_name_the_modules_each_job_imports():
     table = J.job_table()
     train = set(table["train_main_geometry"].inputs)
     assert "src/kkl_fdi/training.py" in train and "src/kkl_fdi/models.py" in train
-    assert not {"src/kkl_fdi/plotting.py", "src/kkl_fdi/fdi.py"} & train
+    assert not {"src/kkl_fdi/book/plotting.py", "src/kkl_fdi/fdi.py"} & train
     assert "src/kkl_fdi/fdi.py" in table["04_bounds"].inputs
-    assert "src/kkl_fdi/plotting.py" in table["03_observer"].inputs
+    assert "src/kkl_fdi/book/plotting.py" in table["03_observer"].inputs
     assert "notebooks/06_fault_case.ipynb" in table["06_case_a"].inputs
 
 

@@ -62,7 +62,7 @@ class Job:
     notebook: str | None = None     # source notebook (stem) of a notebook job
     title: str | None = None        # page title of a notebook job ("# ..." replaces the first heading)
     chain_title: str | None = None  # prefix of every page of a further system
-    kind_cells: str = "phase"       # which tagged cells a notebook keeps (kkl_fdi.book.select_cells)
+    kind_cells: str = "phase"       # which tagged cells a notebook keeps (kkl_fdi.book.pages.select_cells)
     threads: int = 1
     records: int = 0                # benchmark records the job simulates (for its cost estimate only)
 
@@ -396,7 +396,7 @@ LONG_KEYS = ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record
              "gumbel_s", "t_start", "targets_per_day", "default_per_day", "seed")
 COST_KEYS = ("cost_seeds", "cost_fault_free")
 #: Parameters of notebook 01 that decide setup.json, and of notebook 02 that decide the datasets
-#: (kkl_fdi.pipeline.SETUP_KEYS, DATA_KEYS).
+#: (kkl_fdi.book.pipeline.SETUP_KEYS, DATA_KEYS).
 SETUP_KEYS = ("system_config", "form", "n_nodes", "measured", "random_seed", "lambda_range")
 DATA_KEYS = ("n_train", "n_val", "n_test", "seed_train", "seed_val", "seed_test", "t_end", "n_samples", "burn_in",
              "sigma", "noise_seed")
@@ -515,16 +515,16 @@ def priorities(jobs: dict) -> dict:
 
 # ------------------------------------------------------------------------------------ code inputs
 SCRIPT_MODULES = {  # what each kind of script job imports (kkl_fdi modules), besides the runner
-    "setup": ["pipeline"],
-    "data": ["pipeline", "data"],
-    "train": ["pipeline", "training"],
-    "train_bank": ["pipeline", "bank", "training"],
-    "bench_calib": ["pipeline", "benchmark", "bank", "ukf"],
-    "bench_chunk": ["pipeline", "benchmark", "bank", "ukf"],
+    "setup": ["book.pipeline"],
+    "data": ["book.pipeline", "data"],
+    "train": ["book.pipeline", "training"],
+    "train_bank": ["book.pipeline", "bank", "training"],
+    "bench_calib": ["book.pipeline", "benchmark", "bank", "ukf"],
+    "bench_chunk": ["book.pipeline", "benchmark", "bank", "ukf"],
     "bench_gather": ["benchmark"],
-    "long_part": ["pipeline", "longrun"],
-    "long_gather": ["pipeline", "longrun", "benchmark"],
-    "limit": ["pipeline", "limit"],
+    "long_part": ["book.pipeline", "longrun"],
+    "long_gather": ["book.pipeline", "longrun", "benchmark"],
+    "limit": ["book.pipeline", "limit"],
 }
 
 

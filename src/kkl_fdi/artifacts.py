@@ -60,7 +60,7 @@ class BookArtifactError(PermissionError):
 
 def guard_write(path) -> None:
     """Refuse a write into the book's artefact folder from anything but the book's workflow: a notebook
-    run by hand (papermill, JupyterLab) writes into its own folder (:func:`kkl_fdi.pipeline.workspace`),
+    run by hand (papermill, JupyterLab) writes into its own folder (:func:`kkl_fdi.book.pipeline.workspace`),
     so the pages the build renders always come from the build's own results."""
     book = book_dir()
     if book is None or build_mode():
@@ -191,3 +191,48 @@ def require(path: Path, kind: str) -> Path:
     if not path.exists():
         raise MissingArtifactError(f"{kind} artefact not found at {path}; run {MAKERS.get(kind, kind)} first")
     return path
+
+
+# ----------------------------------------------------------------------------- thresholds beside an observer
+#: The sections of an observer's thresholds, and the notebook that computes each (eqs. tau-i, empirical_threshold
+#: and the long-horizon page's daily calibration).
+THRESHOLD_SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb",
+            "daily": "notebooks/10_long_horizon.ipynb"}
+
+
+def thresholds_path(directory, section: str) -> Path:
+    """``thresholds_<section>.json`` beside an observer's weights: one file per section, so the job
+    that computes the detection thresholds (notebook 04) and the one that computes the isolation
+    threshold (notebook 05) each own their file."""
+    if section not in THRESHOLD_SECTIONS:
+        raise ValueError(f"section: unknown thresholds section {section!r}; choose one of {sorted(THRESHOLD_SECTIONS)}")
+    return Path(directory) / f"thresholds_{section}.json"
+
+
+def save_thresholds(directory, section: str, values: dict, config: dict) -> Path:
+    """Write one section ('detection' or 'isolation') of the thresholds beside the observer's weights,
+    with the configuration it was computed for (which names the observer, weights hash included)."""
+    p = thresholds_path(directory, section)
+    if not (Path(directory) / "config.json").exists():
+        raise ValueError(f"directory: {directory} holds no observer (config.json missing)")
+    atomic_write_json(p, {"section": section, "config": config, "hash": config_hash(config), "values": values})
+    return p
+
+
+def load_thresholds(directory, section: str, expect: dict | None = None) -> dict:
+    """Load one section; refuse it when ``expect`` differs from the configuration it was made for, or
+    when it was computed for another observer than the one now in ``directory``."""
+    p = thresholds_path(directory, section)
+    if not p.exists():
+        raise FileNotFoundError(f"thresholds: {p} not found; run {THRESHOLD_SECTIONS[section]} for the observer in "
+                                f"{Path(directory)}")
+    d = json.loads(p.read_text())
+    cfg_file = Path(directory) / "config.json"
+    if cfg_file.exists() and "observer" in d["config"]:
+        now = json.loads(cfg_file.read_text())
+        saved = d["config"]["observer"]
+        if saved.get("weights_sha256") and saved.get("weights_sha256") != now.get("weights_sha256"):
+            raise ValueError(f"thresholds: {p} was computed for other weights than the observer now in "
+                             f"{Path(directory)}; rerun {THRESHOLD_SECTIONS[section]}")
+    check_config(expect, d["config"], f"thresholds {p}")
+    return d["values"]

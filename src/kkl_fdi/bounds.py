@@ -13,12 +13,8 @@ and the paper's printed form (ℓ_η = 1 in the steady-state term) is kept as ``
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 
-from .artifacts import atomic_write_json, check_config, config_hash
 from .utils import wrap
 
 
@@ -131,49 +127,6 @@ def smooth(r: np.ndarray, dt: float, tau_f: float) -> np.ndarray:
     from scipy.signal import lfilter
     zi = (a * r[..., :1, :])
     return lfilter([1 - a], [1, -a], r, axis=-2, zi=zi)[0]
-
-
-# ----------------------------------------------------------------------------- thresholds artefact
-SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb",
-            "daily": "notebooks/10_long_horizon.ipynb"}
-
-
-def thresholds_path(directory, section: str) -> Path:
-    """``thresholds_<section>.json`` beside an observer's weights: one file per section, so the job
-    that computes the detection thresholds (notebook 04) and the one that computes the isolation
-    threshold (notebook 05) each own their file."""
-    if section not in SECTIONS:
-        raise ValueError(f"section: unknown thresholds section {section!r}; choose one of {sorted(SECTIONS)}")
-    return Path(directory) / f"thresholds_{section}.json"
-
-
-def save_thresholds(directory, section: str, values: dict, config: dict) -> Path:
-    """Write one section ('detection' or 'isolation') of the thresholds beside the observer's weights,
-    with the configuration it was computed for (which names the observer, weights hash included)."""
-    p = thresholds_path(directory, section)
-    if not (Path(directory) / "config.json").exists():
-        raise ValueError(f"directory: {directory} holds no observer (config.json missing)")
-    atomic_write_json(p, {"section": section, "config": config, "hash": config_hash(config), "values": values})
-    return p
-
-
-def load_thresholds(directory, section: str, expect: dict | None = None) -> dict:
-    """Load one section; refuse it when ``expect`` differs from the configuration it was made for, or
-    when it was computed for another observer than the one now in ``directory``."""
-    p = thresholds_path(directory, section)
-    if not p.exists():
-        raise FileNotFoundError(f"thresholds: {p} not found; run {SECTIONS[section]} for the observer in "
-                                f"{Path(directory)}")
-    d = json.loads(p.read_text())
-    cfg_file = Path(directory) / "config.json"
-    if cfg_file.exists() and "observer" in d["config"]:
-        now = json.loads(cfg_file.read_text())
-        saved = d["config"]["observer"]
-        if saved.get("weights_sha256") and saved.get("weights_sha256") != now.get("weights_sha256"):
-            raise ValueError(f"thresholds: {p} was computed for other weights than the observer now in "
-                             f"{Path(directory)}; rerun {SECTIONS[section]}")
-    check_config(expect, d["config"], f"thresholds {p}")
-    return d["values"]
 
 
 # ----------------------------------------------------------------------------- the whole chain

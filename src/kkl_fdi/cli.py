@@ -41,7 +41,7 @@ class _Stopped(Exception):
 
 
 def _model_dir(arg) -> Path:
-    from . import pipeline
+    from .book import pipeline
     if arg:
         d = Path(arg)
         if not (d / "config.json").exists():
@@ -83,7 +83,7 @@ def _detector(a):
     ``--detection``/``--isolation``, the 30-s calibration of notebooks 04 and 05."""
     import math
 
-    from .bounds import load_thresholds, thresholds_path
+    from .artifacts import load_thresholds, thresholds_path
     from .fdi import Detector
     if a.method is not None and a.method not in METHODS:
         raise CLIError(f"--method: unknown method {a.method!r}; choose one of {', '.join(METHODS)}")
@@ -433,8 +433,8 @@ def cmd_simulate(a) -> int:
 
 
 def cmd_info(a) -> int:
-    from . import pipeline
     from .artifacts import artifacts_dir
+    from .book import pipeline
     out = {"artifacts": str(artifacts_dir(a.artifacts))}
     try:
         out["default_observer"] = pipeline.default_variant(a.artifacts)

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bounds import differentiated, load_thresholds
+from .artifacts import load_thresholds
+from .bounds import differentiated
 from .observer import screen, uniform_dt
 from .utils import lindley  # noqa: F401  (the CUSUM recursion; kept importable from here)
 

@@ -517,7 +517,7 @@ def pick(values: dict, per_day: float | None) -> tuple[str, dict]:
 
 def short_thresholds(obs_dir) -> dict:
     """The 30-s calibration that ``kkl-fdi detect`` used before (τ_emp of notebook 04, r_Δ of notebook 05)."""
-    from .bounds import load_thresholds
+    from .artifacts import load_thresholds
     return {"tau": list(load_thresholds(obs_dir, "detection")["tau_empirical"]),
             "r_delta": float(load_thresholds(obs_dir, "isolation")["r_delta"])}
 
@@ -531,8 +531,7 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     import gzip
     from pathlib import Path
 
-    from .artifacts import atomic_write_bytes, atomic_write_json
-    from .bounds import save_thresholds
+    from .artifacts import atomic_write_bytes, atomic_write_json, save_thresholds
     cfg = obs.config()
     calib = load_part(part_stem(root, "calib"), spec, cfg)
     evalp = load_part(part_stem(root, "eval"), spec, cfg)

@@ -50,7 +50,7 @@ def run_notebook(job: J.Job, log) -> None:
     import papermill as pm
 
     from kkl_fdi.artifacts import atomic_write_bytes
-    from kkl_fdi.book import select_cells
+    from kkl_fdi.book.pages import select_cells
     scratch = ROOT / J.BUILD / "tmp" / job.name
     scratch.mkdir(parents=True, exist_ok=True)
     src = select_cells(J.NB_DIR / f"{job.notebook}.ipynb", scratch / "source.ipynb", job.kind_cells)
@@ -97,19 +97,19 @@ def title_page(nb, job: J.Job) -> None:
 
 # ------------------------------------------------------------------------------------ scripts
 def run_setup(job: J.Job, log) -> None:
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     system, design = pipeline.setup_from_parameters(job.params)
     print(pipeline.save_setup(system, design, ROOT / job.artifacts), file=log)
 
 
 def run_data(job: J.Job, log) -> None:
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     seconds = pipeline.make_datasets(ROOT / job.artifacts, **job.params)
     print(f"datasets made in {seconds:.1f} s", file=log)
 
 
 def run_train(job: J.Job, log) -> None:
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     p = job.params
     v = p["variant"]
     settings = pipeline.observer_settings(v, p)
@@ -119,7 +119,7 @@ def run_train(job: J.Job, log) -> None:
 
 
 def run_train_bank(job: J.Job, log) -> None:
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     p = job.params
     obs = pipeline.train_bank_observer(p["variant"], p["sensor"], ROOT / job.artifacts,
                                        **pipeline.bank_settings(p["variant"], p))
@@ -128,8 +128,8 @@ def run_train_bank(job: J.Job, log) -> None:
 
 def _bench_setup(job: J.Job):
     from kkl_fdi import benchmark as bm
-    from kkl_fdi import pipeline
     from kkl_fdi.bank import load_bank
+    from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
     models = {v: pipeline.load_observer(v, A) for v in pipeline.trained_variants(A, default_first=False)}
     system = next(iter(models.values())).system
@@ -171,7 +171,7 @@ def run_bench_gather(job: J.Job, log) -> None:
 
 def run_long_part(job: J.Job, log) -> None:
     from kkl_fdi import longrun as L
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
     obs = pipeline.load_observer(job.params["variant"], A)
     spec = L.LongRunSpec.from_parameters(job.params)
@@ -185,7 +185,7 @@ def run_long_part(job: J.Job, log) -> None:
 
 def run_long_gather(job: J.Job, log) -> None:
     from kkl_fdi import longrun as L
-    from kkl_fdi import pipeline
+    from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
     obs = pipeline.load_observer(job.params["variant"], A)
     spec = L.LongRunSpec.from_parameters(job.params)
@@ -194,7 +194,8 @@ def run_long_gather(job: J.Job, log) -> None:
 
 
 def run_limit(job: J.Job, log) -> None:
-    from kkl_fdi import limit, pipeline
+    from kkl_fdi import limit
+    from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
     models = {v: pipeline.load_observer(v, A) for v in pipeline.trained_variants(A, default_first=False)}
     obs = next(iter(models.values()))

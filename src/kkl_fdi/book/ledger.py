@@ -9,9 +9,9 @@ below 0.1 rad and a 95th percentile below 0.5 rad on the noisy test set.
 """
 from __future__ import annotations
 
+from ..artifacts import load_thresholds
+from ..observer import estimation_errors
 from . import pipeline
-from .bounds import load_thresholds
-from .observer import estimation_errors
 
 
 def fmt(x):

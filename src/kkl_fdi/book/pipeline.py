@@ -12,10 +12,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .artifacts import artifacts_dir, atomic_write_json, config_hash, require
-from .data import Dataset, system_and_design
-from .design import ObserverDesign
-from .observer import KKLObserver
+from ..artifacts import artifacts_dir, atomic_write_json, config_hash, require
+from ..data import Dataset, system_and_design
+from ..design import ObserverDesign
+from ..observer import KKLObserver
 
 DATASETS = ("train", "val", "test", "test_noisy")
 
@@ -63,14 +63,14 @@ def default_variant(root=None) -> str:
 
 def variants_for(system) -> list:
     """The observer variants that apply to ``system`` (:func:`kkl_fdi.design.variants_for`)."""
-    from .design import variants_for as _variants_for
+    from ..design import variants_for as _variants_for
     return _variants_for(system)
 
 
 def trained_variants(root=None, default_first: bool = True) -> list:
     """The variants whose observer notebook 03 has saved under ``root``: the default first, or in the
     order of :data:`kkl_fdi.models.VARIANTS` with ``default_first=False``."""
-    from .models import VARIANTS
+    from ..models import VARIANTS
     have = [v for v in VARIANTS if (observer_dir(v, root) / "weights.pt").exists()]
     if not have:
         raise FileNotFoundError(f"no trained observer under {artifacts_dir(root) / 'observers'}; run notebook 03")
@@ -110,7 +110,7 @@ def bank_settings(variant: str, params: dict) -> dict:
 
 
 def _same_training(saved: dict, want: dict) -> bool:
-    from .artifacts import diff_keys
+    from ..artifacts import diff_keys
     return not diff_keys(want, {k: saved.get(k, "<missing>") for k in want})
 
 
@@ -122,7 +122,7 @@ def obtain_observer(variant: str, root=None, progress: bool = False, **settings)
     training set; otherwise it is trained now (notebook 3's recipe, :func:`kkl_fdi.training.train`)
     and saved. Inside the book's workflow the training job has already made it, and a mismatch raises
     instead of training inside a notebook."""
-    from .artifacts import build_mode
+    from ..artifacts import build_mode
     missing = [k for k in TRAINING_KEYS if k not in settings]
     if missing:
         raise ValueError(f"settings: missing training setting(s) {missing}")
@@ -148,7 +148,7 @@ def obtain_observer(variant: str, root=None, progress: bool = False, **settings)
 def train_observer(variant: str, root=None, progress: bool = False, **settings) -> KKLObserver:
     """Train the observer of ``variant`` on the saved training set (validation set for the loss
     curve) and save it with its training settings, data configuration and loss history."""
-    from .training import train
+    from ..training import train
     system, design, _ = load_setup(root)
     train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
     kw = {k: settings[k] for k in TRAINING_KEYS}
@@ -180,7 +180,7 @@ BANK_KEYS = ("epochs", "max_samples", "batch_size", "lr", "lambda_pde", "pde_bat
 def obtain_bank(variant: str, sensors=None, root=None, **settings) -> dict:
     """{i: (KKLObserver, how)} for the bank's observers without sensor i: loaded when saved with exactly
     these settings and training set, else trained now (outside the workflow) and saved."""
-    from .artifacts import build_mode
+    from ..artifacts import build_mode
     system, design, _ = load_setup(root)
     sensors = list(range(1, system.n_y + 1)) if sensors is None else [int(s) for s in sensors]
     train_ds = load_dataset("train", root)
@@ -207,7 +207,7 @@ def obtain_bank(variant: str, sensors=None, root=None, **settings) -> dict:
 
 def train_bank_observer(variant: str, sensor: int, root=None, **settings) -> KKLObserver:
     """Train and save the bank's observer without ``sensor`` (1-based), see :mod:`kkl_fdi.bank`."""
-    from .bank import train_bank
+    from ..bank import train_bank
     system, design, _ = load_setup(root)
     train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
     kw = {k: settings[k] for k in BANK_KEYS}
@@ -227,7 +227,7 @@ DATA_KEYS = ("n_train", "n_val", "n_test", "seed_train", "seed_val", "seed_test"
 
 def setup_from_parameters(params: dict):
     """(system, design) of notebook 1's parameters (see :data:`SETUP_KEYS`)."""
-    from .systems import from_parameters
+    from ..systems import from_parameters
     system = from_parameters(params["system_config"], params["form"], params["n_nodes"], params["measured"],
                              params["random_seed"])
     return system, ObserverDesign(system.n_x, system.n_y, tuple(params["lambda_range"]))
@@ -237,7 +237,7 @@ def obtain_setup(system, design, root=None):
     """(path, how): ``setup.json`` for this system and design: kept when it already holds exactly them
     (``"kept"``), else written (``"saved"``; inside the book's workflow the setup job writes it, and a
     mismatch raises instead)."""
-    from .artifacts import build_mode
+    from ..artifacts import build_mode
     p = artifacts_dir(root) / "setup.json"
     want = {"system": system.config, "design": design.config()}
     if p.exists():
@@ -276,7 +276,7 @@ def make_datasets(root=None, **params) -> float:
     saved, as ``data/generation.json``)."""
     import time
 
-    from .data import generate
+    from ..data import generate
     system, design, _ = load_setup(root)
     t0 = time.perf_counter()
     sets = {name: generate(system, design, **kw) for name, kw in dataset_recipes(params).items()}
@@ -292,7 +292,7 @@ def obtain_datasets(root=None, **params):
     were made by exactly these recipes (``"loaded"``), else simulated now and saved (``"made"``; inside
     the book's workflow the data job makes them, and a mismatch raises instead). ``seconds`` is the time
     their simulation took."""
-    from .artifacts import build_mode
+    from ..artifacts import build_mode
     system, design, _ = load_setup(root)
     recipes = dataset_recipes(params)
     why = None
@@ -336,7 +336,7 @@ def workspace(artifacts=None, run: str = "run", quiet: bool = False) -> Path:
     import datetime
     import os
 
-    from .artifacts import BookArtifactError, book_dir, build_mode
+    from ..artifacts import BookArtifactError, book_dir, build_mode
     if build_mode():
         return artifacts_dir(artifacts)
     book = book_dir()

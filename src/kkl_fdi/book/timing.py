@@ -10,12 +10,12 @@ import numpy as np
 import torch
 from scipy.integrate import solve_ivp
 
-from .data import lhs
-from .design import ObserverDesign
-from .models import build_maps, fit_stats
-from .simulate import PAPER_DT, PAPER_N_SAMPLES, PAPER_T_END, rk4, time_grid
-from .systems import kuramoto
-from .training import pde_residual, pde_residual_jacobian
+from ..data import lhs
+from ..design import ObserverDesign
+from ..models import build_maps, fit_stats
+from ..simulate import PAPER_DT, PAPER_N_SAMPLES, PAPER_T_END, rk4, time_grid
+from ..systems import kuramoto
+from ..training import pde_residual, pde_residual_jacobian
 
 
 def _best(fn, repeat: int) -> float:
@@ -91,8 +91,8 @@ def pde_step(batch: int = 256, repeat: int = 3) -> dict:
 
 def detector_speed(obs, n_online: int = 2000, n_record: int = PAPER_N_SAMPLES, repeat: int = 3) -> dict:
     """Online detector cost per sample and offline detection of one record, for a trained observer."""
-    from .fdi import Detector
-    from .scenario import simulate_case
+    from ..fdi import Detector
+    from ..scenario import simulate_case
     dt = obs.meta.get("dt", PAPER_DT)
     sim = simulate_case(obs.system, obs.design, [], sigma=0.02, seed=0, t_end=dt * (n_record - 1), dt=dt)
     det = Detector(obs, np.ones(obs.system.n_y), 10.0)
@@ -110,8 +110,8 @@ def detector_speed(obs, n_online: int = 2000, n_record: int = PAPER_N_SAMPLES, r
 def ukf_speed(system, n_samples: int = 400, batch: int = 100, sigma: float = 0.02, dt: float = PAPER_DT) -> dict:
     """The UKF baseline's cost per sample: one record (as an online filter would run) and a batch of
     ``batch`` records in lock-step (as the benchmark runs it)."""
-    from .scenario import simulate_case
-    from .ukf import ukf
+    from ..scenario import simulate_case
+    from ..ukf import ukf
     sims = [simulate_case(system, None, [], sigma=sigma, seed=k, t_end=dt * (n_samples - 1), dt=dt)
             for k in range(2)]
     t = sims[0]["t"]

@@ -42,7 +42,7 @@ def chain_kind(chain) -> str:
     """Which cells a chain of notebooks keeps: a chain of ``notebooks/systems.yml`` whose ``01_model``
     names a ``system_config`` of a system that is not a phase network is ``"general"``; the main chain
     (``chain=None``) and Kuramoto networks are ``"phase"``."""
-    from .systems import make_system
+    from ..systems import make_system
     cfg = ((chain or {}).get("notebooks", {}).get("01_model") or {}).get("system_config")
     return system_kind(make_system(cfg)) if cfg else "phase"
 
