@@ -4,6 +4,7 @@ import pandas as pd
 import pytest
 
 from kkl_fdi import benchmark as bm
+from kkl_fdi.faults import KINDS
 from kkl_fdi.systems import kuramoto
 from kkl_fdi.utils import wrap
 
@@ -203,7 +204,7 @@ def test_spec_from_notebook_parameters():
          "magnitudes": None, "sensors": None, "t_end": 20.0, "onset_range": [5.0, 10.0], "window": 10.0,
          "t_start": 1.0, "cusum_drift": 1.0, "multipliers": None, "seed": 0, "chunk": 200, "label": "x"}
     spec = bm.BenchmarkSpec.from_parameters(p, {"paper": None})
-    assert spec.sigma == 0.01 and spec.onset_range == (5.0, 10.0) and spec.kinds == list(bm.KINDS)
+    assert spec.sigma == 0.01 and spec.onset_range == (5.0, 10.0) and spec.kinds == list(KINDS)
     assert spec.methods == ["paper", "paper-cusum-r", "ukf", "ukf-cusum"]
     assert spec.n_records(5) == 5 * 3 * sum(len(v) for v in bm.DEFAULT_MAGNITUDES.values()) + 7
 

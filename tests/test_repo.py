@@ -64,7 +64,14 @@ def test_every_artefact_kind_names_what_makes_it():
 
 
 def test_readme_layout_lists_every_module():
-    row = next(line for line in (ROOT / "README.md").read_text().splitlines() if line.startswith("| `src/kkl_fdi/`"))
-    listed = set(re.findall(r"`([a-z_]+)`", row))
-    modules = {p.stem for p in (ROOT / "src" / "kkl_fdi").glob("*.py") if p.stem != "__init__"}
-    assert modules <= listed, sorted(modules - listed)
+    """The README's layout rows of the library and of the book's plumbing name every module there."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    pkg = ROOT / "src" / "kkl_fdi"
+    for folder in (pkg, pkg / "book", pkg / "benchmark"):
+        head = "| `src/kkl_fdi/book/`" if folder.name == "book" else "| `src/kkl_fdi/`"
+        row = next(line for line in lines if line.startswith(head))
+        listed = set(re.findall(r"`([a-z_]+)`", row))
+        modules = {p.stem for p in folder.glob("*.py") if p.stem != "__init__"}
+        if folder == pkg:  # subpackages too, except book/, which has a row of its own
+            modules |= {p.name for p in folder.iterdir() if (p / "__init__.py").exists() and p.name != "book"}
+        assert modules <= listed, (folder.name, sorted(modules - listed))

@@ -1,0 +1,68 @@
+"""A quantitative FDI benchmark: every method sees exactly the same records, is calibrated the same
+way and is scored by the same metrics.
+
+* :mod:`~kkl_fdi.benchmark.scenarios` — the records: the scenario grid, seeds, chunks, the simulation
+  of a set of records, the scenario classes;
+* :mod:`~kkl_fdi.benchmark.rules` — residual sources (KKL observers, the UKF, the bank) and decision
+  rules (threshold, CUSUM), their calibration, and the decisions of one method on a set of records;
+* :mod:`~kkl_fdi.benchmark.runs` — running it: calibration, chunks, gathering, saved results;
+* :mod:`~kkl_fdi.benchmark.report` — summaries, curves, goals, operating points, confusion matrices.
+
+The names below are those modules' public names, so ``from kkl_fdi import benchmark as bm`` reaches
+all of them.
+"""
+from .report import (  # noqa: F401
+    GOALS,
+    best_method,
+    confusion_matrix,
+    curve,
+    drop_smallest,
+    goal_table,
+    operating_points,
+    shortfalls,
+    summarize,
+    wilson,
+    with_classes,
+)
+from .rules import (  # noqa: F401
+    METHOD_LABELS,
+    METHODS,
+    alarm_episodes,
+    available_methods,
+    calibrate,
+    check_models,
+    cusum,
+    evaluate_method,
+    sources,
+    statistic,
+)
+from .runs import (  # noqa: F401
+    calibrate_run,
+    evaluate_rows,
+    gather,
+    load_calibration,
+    load_part,
+    load_results,
+    obtain_results,
+    run_benchmark,
+    save_calibration,
+    save_part,
+    save_results,
+)
+from .scenarios import (  # noqa: F401
+    ABRUPT,
+    DEFAULT_MAGNITUDES,
+    FIELD,
+    FIELD_KINDS,
+    SEED_OFFSET,
+    SMOOTH,
+    BenchmarkSpec,
+    calibration_rows,
+    chunk_rows,
+    fault_class,
+    fault_of,
+    record_seed_base,
+    scenarios,
+    simulate_records,
+    spec_from_dict,
+)

@@ -1,0 +1,174 @@
+"""The benchmark's summaries: detection, isolation, delays and false alarms per method and class;
+delay versus false-alarm curves; the goals; operating points at matched false-alarm rates with Wilson
+intervals; confusion matrices."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .scenarios import ABRUPT, FIELD, SMOOTH, fault_class
+
+
+def confusion_matrix(true_sensor, isolated, n_y: int) -> pd.DataFrame:
+    """Counts of true sensor (rows 1..n_y) × isolated sensor (columns 1..n_y, then 'none'); an isolated
+    value of 0 (or None/NaN) means no sensor was isolated."""
+    cols = [str(i) for i in range(1, n_y + 1)] + ["none"]
+    M = pd.DataFrame(0, index=[str(i) for i in range(1, n_y + 1)], columns=cols)
+    for s, k in zip(true_sensor, isolated):
+        s = int(s)
+        if not 1 <= s <= n_y:
+            raise ValueError(f"true_sensor: must lie in 1..{n_y}, got {s}")
+        key = "none" if k is None or (isinstance(k, float) and np.isnan(k)) or int(k) == 0 else str(int(k))
+        if key not in cols:
+            raise ValueError(f"isolated: must lie in 0..{n_y}, got {k}")
+        M.loc[str(s), key] += 1
+    M.index.name, M.columns.name = "true sensor", "isolated"
+    return M
+
+
+def summarize(dec: pd.DataFrame, monitored_s: float, by=("method",), multiplier: float = 1.0) -> pd.DataFrame:
+    """Detection rate, isolation accuracy, delays and false alarms at one threshold multiplier.
+
+    Rates are fractions of the faulty runs of each group; false alarms come from the fault-free runs
+    of each method (the same for every group of that method); ``monitored_s`` is the monitored time of
+    one run (t_end − t_start), for the rate per hour."""
+    d = dec[dec["multiplier"] == multiplier]
+    faulty = d[d["kind"] != "none"].copy()
+    free = d[d["kind"] == "none"]
+    fa = free.groupby("method").apply(
+        lambda g: pd.Series({"fa_runs": g["fa"].mean(), "fa_per_hour": g["episodes"].sum() / (
+            len(g) * monitored_s / 3600.0)}), include_groups=False)
+    g = faulty.groupby(list(by))
+    res = g.apply(lambda x: pd.Series({
+        "runs": len(x),
+        "detection": x["detected"].mean(),
+        "isolation": (x["isolated"] == x["sensor"]).mean(),
+        "no_isolation": (x["isolated"] == 0).mean(),
+        "delay_median": x["delay"].median(),
+        "delay_p90": x["delay"].quantile(0.9),
+        "iso_delay_median": x.loc[x["isolated"] == x["sensor"], "iso_delay"].median(),
+        "pre_alarm": x["pre_alarm"].mean()}), include_groups=False).reset_index()
+    return res.merge(fa.reset_index(), on="method", how="left")
+
+
+def with_classes(dec: pd.DataFrame) -> pd.DataFrame:
+    dec = dec.copy()
+    dec["class"] = dec.apply(fault_class, axis=1)
+    return dec
+
+
+def curve(dec: pd.DataFrame, group: str | None = None) -> pd.DataFrame:
+    """Delay versus false alarms along the threshold multiplier, per method (and ``group``)."""
+    free = dec[dec["kind"] == "none"].groupby(["method", "multiplier"])["fa"].mean().rename("fa_runs")
+    faulty = dec[dec["kind"] != "none"]
+    keys = ["method", "multiplier"] + ([group] if group else [])
+    det = (faulty.assign(ok=faulty["isolated"] == faulty["sensor"]).groupby(keys)
+           .agg(detection=("detected", "mean"), delay_median=("delay", "median"), isolation=("ok", "mean")))
+    return det.reset_index().merge(free.reset_index(), on=["method", "multiplier"])
+
+
+#: The goals of the benchmark issue at the paper's noise level (fractions and seconds).
+GOALS = {ABRUPT: {"detection": 0.99, "isolation": 0.95, "delay_median": 0.1, "fa_runs": 0.01},
+         SMOOTH: {"detection": 0.90, "isolation": 0.80, "delay_median": None, "fa_runs": 0.01}}
+
+
+def wilson(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval (95 % by default) for k successes in n trials."""
+    if n <= 0:
+        return (np.nan, np.nan)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+def goal_table(dec: pd.DataFrame, monitored_s: float, multiplier: float = 1.0) -> pd.DataFrame:
+    """Per method and fault class: the measured detection, isolation, median delay and false-alarm
+    rate, the goals missed, and a 95 % (Wilson) interval for the false-alarm rate, which rests on
+    the fault-free runs only."""
+    n_free = dec[(dec["kind"] == "none") & (dec["multiplier"] == multiplier)].groupby("method").size()
+    s = summarize(dec, monitored_s, by=("method", "class"), multiplier=multiplier)
+    s = s[s["class"].isin(list(GOALS))]
+    rows = []
+    for _, r in s.iterrows():
+        g = GOALS[r["class"]]
+        met = {"detection": r["detection"] >= g["detection"], "isolation": r["isolation"] >= g["isolation"],
+               "fa_runs": r["fa_runs"] <= g["fa_runs"]}
+        if g["delay_median"] is not None:
+            met["delay_median"] = bool(r["delay_median"] <= g["delay_median"])
+        rows.append({"method": r["method"], "class": r["class"], "runs": int(r["runs"]),
+                     "detection": r["detection"], "isolation": r["isolation"],
+                     "delay_median": r["delay_median"], "delay_p90": r["delay_p90"],
+                     "fa_runs": r["fa_runs"],
+                     "fa_runs_95ci": "[{:.1f}, {:.1f}] %".format(*(100 * v for v in wilson(
+                         r["fa_runs"] * n_free.get(r["method"], 0), n_free.get(r["method"], 0)))),
+                     "fa_per_hour": r["fa_per_hour"],
+                     "goals_met": all(met.values()),
+                     "missed": ", ".join(k for k, v in met.items() if not v) or "—"})
+    return pd.DataFrame(rows)
+
+
+def operating_points(dec: pd.DataFrame, targets=(0.01, 0.001), classes=None) -> pd.DataFrame:
+    """Each method at matched false-alarm rates, the way diagnosis competitions report (DXC; Kurtoglu
+    et al. 2009): for every target rate, the smallest threshold multiplier of the sweep whose
+    false-alarm rate on the fault-free evaluation runs is at most the target, and there the detection
+    rate, isolation accuracy and median delay per fault class, with 95 % Wilson intervals.
+
+    The operating point is chosen on the evaluation runs themselves (a point of the operating
+    characteristic, not a calibration). A target below 1/n of the n fault-free runs cannot be told apart
+    from zero: ``resolved`` is False there, and the point is the one with no false alarm at all, whose
+    rate the Wilson interval only bounds."""
+    classes = list(classes) if classes is not None else [c for c in (ABRUPT, SMOOTH, FIELD)
+                                                         if (dec.get("class") == c).any()]
+    free = dec[dec["kind"] == "none"].groupby(["method", "multiplier"])["fa"].agg(["sum", "count"])
+    rows = []
+    for m in dict.fromkeys(dec["method"]):
+        f = free.loc[m].sort_index()
+        n_ff = int(f["count"].iloc[0])
+        for target in targets:
+            ok = f[f["sum"] / f["count"] <= target + 1e-12]
+            if ok.empty:
+                rows.append({"method": m, "target_fa": target, "multiplier": np.nan, "resolved": False})
+                continue
+            mult = float(ok.index.min())
+            k_fa = int(ok.loc[mult, "sum"])
+            d = dec[(dec["method"] == m) & (dec["multiplier"] == mult) & (dec["kind"] != "none")]
+            for cls in classes:
+                g = d[d["class"] == cls]
+                n, k_d, k_i = len(g), int(g["detected"].sum()), int((g["isolated"] == g["sensor"]).sum())
+                rows.append({"method": m, "target_fa": target, "multiplier": mult, "resolved": target * n_ff >= 1,
+                             "fa_runs": k_fa / n_ff, "fa_95ci": wilson(k_fa, n_ff), "class": cls, "runs": n,
+                             "detection": k_d / n if n else np.nan, "detection_95ci": wilson(k_d, n),
+                             "isolation": k_i / n if n else np.nan, "isolation_95ci": wilson(k_i, n),
+                             "delay_median": g["delay"].median()})
+    return pd.DataFrame(rows)
+
+
+def best_method(goals: pd.DataFrame, cls: str) -> str:
+    """The method of class ``cls`` that meets the false-alarm goal and has the highest isolation
+    accuracy (then detection); if none meets it, the one with the fewest false alarms."""
+    g = goals[goals["class"] == cls]
+    ok = g[g["fa_runs"] <= GOALS[cls]["fa_runs"]]
+    pool = ok if len(ok) else g.nsmallest(1, "fa_runs")
+    return str(pool.sort_values(["isolation", "detection"], ascending=False).iloc[0]["method"])
+
+
+def drop_smallest(dec: pd.DataFrame) -> pd.DataFrame:
+    """The decisions without the smallest magnitude of each fault kind that has several (failures and
+    fault-free runs are kept): how the classes fare once the faults are not at the noise floor."""
+    mags = dec[dec["kind"] != "none"].groupby("kind")["magnitude"].agg(["min", "nunique"])
+    small = dec["kind"].map(lambda k: mags.loc[k, "min"] if k in mags.index and mags.loc[k, "nunique"] > 1
+                            else -np.inf)
+    return dec[(dec["kind"] == "none") | (dec["magnitude"].abs() > small)]
+
+
+def shortfalls(dec: pd.DataFrame, monitored_s: float, method: str, cls: str) -> pd.DataFrame:
+    """For one method and fault class: the (kind, magnitude) cells below the class's detection or
+    isolation goal, with their rates (the "why" behind a missed goal)."""
+    g = GOALS[cls]
+    by = summarize(dec[dec["class"].eq(cls) | dec["kind"].eq("none")], monitored_s,
+                   by=("method", "kind", "magnitude"))
+    by = by[by["method"] == method]
+    bad = by[(by["detection"] < g["detection"]) | (by["isolation"] < g["isolation"])]
+    return bad[["kind", "magnitude", "runs", "detection", "isolation", "delay_median"]].reset_index(drop=True)

@@ -1,0 +1,203 @@
+"""The benchmark's residual sources and decision rules, and their calibration.
+
+**Residual sources** (each (runs, T, n_y)):
+
+* ``r_<variant>``, ``dr_<variant>`` — the paper's r_i = |y_i − ŷ_i| and r̃_i = |Δr_i|/δ
+  (book eqs. {eq}`eq-residual-i` and {eq}`eq-diff-residual`; the paper's residual-i and inc_residual-i)
+  from a trained KKL observer (``paper`` or ``geometry``);
+* ``nu_ukf`` — |ν_i|, the innovation of an unscented Kalman filter that knows the true model
+  (:mod:`kkl_fdi.ukf`);
+* ``s_bank`` — s_i = |y_i − ŷ_i^{(i)}|, sensor i against its prediction by the KKL observer trained
+  without it (:mod:`kkl_fdi.bank`).
+
+**Decision rules.** ``threshold``: alarm when a statistic exceeds its per-sensor threshold.
+``cusum``: the one-sided CUSUM g_k = max(0, g_{k−1} + (u_k − μ)/s − ν) of the statistic u, with μ and s
+its fault-free mean and standard deviation and drift ν (Page 1954; Basseville & Nikiforov 1993).
+A method detects with one statistic and isolates with another; the isolated sensor is the one whose
+normalised isolation statistic is largest at the first isolation alarm after the onset.
+
+**Calibration** is the same for every method: each per-sensor threshold is the largest value of its
+statistic over separate fault-free calibration runs (t ≥ t_start), i.e. no false alarm on the
+calibration set, exactly how notebook 04 calibrates τ_emp. A multiplier m ≥ 0 scales all thresholds
+of a method at once; sweeping it traces the delay versus false-alarm curve.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from ..bounds import differentiated
+
+if TYPE_CHECKING:
+    from .scenarios import BenchmarkSpec
+
+
+#: method → (detection source, isolation source, rule)
+METHODS = {
+    "paper": ("r_paper", "dr_paper", "threshold"),
+    "paper-cusum-r": ("r_paper", "r_paper", "cusum"),
+    "geometry": ("r_geometry", "dr_geometry", "threshold"),
+    "geometry-cusum-r": ("r_geometry", "r_geometry", "cusum"),
+    "geometry-cusum-dr": ("dr_geometry", "dr_geometry", "cusum"),
+    "ukf": ("nu_ukf", "nu_ukf", "threshold"),
+    "ukf-cusum": ("nu_ukf", "nu_ukf", "cusum"),
+    "bank": ("s_bank", "s_bank", "threshold"),
+    "bank-cusum": ("s_bank", "s_bank", "cusum"),
+}
+
+
+#: What each method is, for tables.
+METHOD_LABELS = {
+    "paper": "paper observer, paper rule (τ_i, r_Δ)",
+    "paper-cusum-r": "paper observer, CUSUM on r_i",
+    "geometry": "geometry observer, paper rule (τ_i, r_Δ)",
+    "geometry-cusum-r": "geometry observer, CUSUM on r_i",
+    "geometry-cusum-dr": "geometry observer, CUSUM on r̃_i",
+    "ukf": "UKF (true model), innovation threshold",
+    "ukf-cusum": "UKF (true model), CUSUM on |ν_i|",
+    "bank": "bank of KKL observers, threshold on s_i",
+    "bank-cusum": "bank of KKL observers, CUSUM on s_i",
+}
+
+
+def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device=None) -> dict:
+    """The residual sources named in ``needed`` for records y (B, T, n_y), as float32 arrays."""
+    out = {}
+    dt = float(t[1] - t[0])
+    for v in ("paper", "geometry"):
+        if f"r_{v}" in needed or f"dr_{v}" in needed:
+            est = models[v].estimate(t, y)
+            r = np.abs(y - est.y_hat)
+            out[f"r_{v}"] = r.astype(np.float32)
+            out[f"dr_{v}"] = differentiated(r, dt).astype(np.float32)
+    if "nu_ukf" in needed:
+        from ..ukf import ukf
+        u = ukf(system, t, y, sigma_w=spec.sigma, sigma_v=spec.sigma, device=device)
+        out["nu_ukf"] = np.abs(u["innovation"]).astype(np.float32)
+    if "s_bank" in needed:
+        from ..bank import bank_residuals
+        out["s_bank"] = bank_residuals(models["bank"], system, t, y).astype(np.float32)
+    return out
+
+
+def cusum(u: np.ndarray, mu, sd, drift: float, start: int = 0) -> np.ndarray:
+    """One-sided CUSUM along axis −2 of u (…, T, n): g_k = max(0, g_{k−1} + (u_k − μ)/sd − ν), g = 0
+    before sample ``start`` (computed by :func:`kkl_fdi.utils.lindley`, the detector's own recursion)."""
+    from ..utils import lindley
+    e = (np.asarray(u, dtype=np.float64) - np.asarray(mu)) / np.asarray(sd) - drift
+    g = np.zeros_like(e)
+    g[..., start:, :] = np.moveaxis(lindley(np.moveaxis(e[..., start:, :], -2, 0), 0.0), 0, -2)
+    return g
+
+
+def alarm_episodes(alarm) -> int:
+    """Number of alarm episodes (rising edges, an alarm at the first sample counts as one)."""
+    a = np.asarray(alarm, bool).astype(np.int8)
+    return int(a[0] + np.sum(np.diff(a) == 1)) if a.size else 0
+
+
+def _first_cross(cm: np.ndarray, m: float):
+    """Per row of a running maximum ``cm`` (B, K): first column with cm > m (−1 if none)."""
+    hit = cm > m
+    first = np.argmax(hit, axis=1)
+    return np.where(hit[:, -1], first, -1)
+
+
+def evaluate_method(D: np.ndarray, Iso: np.ndarray, hD: np.ndarray, hI: np.ndarray, t: np.ndarray,
+                    rows: pd.DataFrame, spec: BenchmarkSpec) -> pd.DataFrame:
+    """Decisions of one method on records (B, T, n_y) at every multiplier; one row per (run, multiplier).
+
+    Faulty runs: ``pre_alarm`` (an alarm in [t_start, onset)), ``delay`` (first alarm in the window after
+    the onset), ``isolated`` (the sensor of the first isolation alarm in the window, 0 for none) and
+    ``iso_delay``. Fault-free runs: ``fa`` (any alarm after t_start) and ``episodes`` (at each m).
+    """
+    ND = (D / hD).max(-1)
+    NI_all = Iso / hI
+    NI = NI_all.max(-1)
+    argI = NI_all.argmax(-1)
+    live = t >= spec.t_start - 1e-12
+    onset = rows["onset"].to_numpy()
+    B = len(rows)
+    ff = np.isnan(onset)
+    out = []
+    dt = float(t[1] - t[0])
+    on_ix = np.where(ff, 0, np.searchsorted(t, np.nan_to_num(onset) - 1e-12))
+    K = int(np.ceil(spec.window / dt)) + 1
+    idx = np.clip(on_ix[:, None] + np.arange(K)[None], 0, len(t) - 1)
+    in_win = (on_ix[:, None] + np.arange(K)[None]) < len(t)
+    postD = np.where(in_win, np.take_along_axis(ND, idx, 1), -np.inf)
+    postI = np.where(in_win, np.take_along_axis(NI, idx, 1), -np.inf)
+    cmD = np.maximum.accumulate(postD, axis=1)
+    cmI = np.maximum.accumulate(postI, axis=1)
+    pre_mask = live[None] & (t[None] < np.where(ff, np.inf, onset)[:, None] - 1e-12)
+    preD = np.where(pre_mask, ND, -np.inf).max(1)
+    allD = np.where(live[None], ND, -np.inf).max(1)
+    for m in spec.multipliers:
+        fd = _first_cross(cmD, m)
+        fi = _first_cross(cmI, m)
+        at = idx[np.arange(B), np.maximum(fi, 0)]          # the sample of the first isolation alarm
+        iso = np.where(fi >= 0, argI[np.arange(B), at] + 1, 0)
+        ep = np.array([alarm_episodes(ND[b, live] > m) if ff[b] else 0 for b in range(B)])
+        out.append(pd.DataFrame({
+            "run": rows["run"].to_numpy(), "multiplier": float(m),
+            "fa": np.where(ff, allD > m, False), "episodes": ep,
+            "pre_alarm": np.where(ff, False, preD > m),
+            "detected": (fd >= 0) & ~ff,
+            "delay": np.where((fd >= 0) & ~ff, fd * dt, np.nan),
+            "isolated": np.where(ff, 0, iso),
+            "iso_delay": np.where((fi >= 0) & ~ff, fi * dt, np.nan)}))
+    return pd.concat(out, ignore_index=True)
+
+
+def _needed(methods) -> set:
+    return {s for m in methods for s in METHODS[m][:2]}
+
+
+def _model_of(source: str) -> str | None:
+    """The entry of ``models`` a residual source needs (None: the UKF, which needs only the system)."""
+    if source == "nu_ukf":
+        return None
+    return "bank" if source == "s_bank" else source.split("_", 1)[1]
+
+
+def available_methods(models: dict) -> list:
+    """The methods whose residual sources the given ``models`` can produce."""
+    return [m for m in METHODS if all(_model_of(s) in (None, *models) for s in METHODS[m][:2])]
+
+
+def calibrate(src: dict, methods, t, spec: BenchmarkSpec) -> dict:
+    """Per method: CUSUM statistics (μ, s of each source) and per-sensor thresholds (max over the
+    calibration runs after t_start) of its detection and isolation statistics."""
+    live = t >= spec.t_start - 1e-12
+    start = int(np.argmax(live))
+    cal = {}
+    for m in methods:
+        dsrc, isrc, rule = METHODS[m]
+        entry = {"rule": rule}
+        for role, s in (("D", dsrc), ("I", isrc)):
+            u = src[s][:, live]
+            entry[role] = {"source": s, "mu": u.mean(axis=(0, 1)).astype(np.float64),
+                           "sd": u.std(axis=(0, 1)).astype(np.float64) + 1e-12}
+            h = statistic(src, entry, role, spec, start)[:, live].max(axis=(0, 1)).astype(np.float64)
+            entry[role]["h"] = np.maximum(h, 1e-12)
+        cal[m] = entry
+    return cal
+
+
+def statistic(src, entry, role, spec, start):
+    e = entry[role]
+    u = src[e["source"]]
+    return cusum(u, e["mu"], e["sd"], spec.cusum_drift, start) if entry["rule"] == "cusum" else u
+
+
+def check_models(system, models: dict, spec: BenchmarkSpec) -> set:
+    spec.validate(system.n_y)
+    need = _needed(spec.methods)
+    for s in need:
+        key = _model_of(s)
+        if key is not None and key not in models:
+            raise ValueError(f"methods: {sorted(m for m in spec.methods if s in METHODS[m][:2])} need the "
+                             f"{key!r} model, which was not given")
+    return need

@@ -1,0 +1,229 @@
+"""Running the benchmark: the calibration run, the evaluation of a chunk of records, gathering the
+chunks into one result, and the result's artefacts (saved and loaded atomically, checked against the
+spec that made them)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pandas as pd
+
+from ..utils import default_device
+from .rules import calibrate, check_models, evaluate_method, sources, statistic
+from .scenarios import BenchmarkSpec, calibration_rows, chunk_rows, scenarios, simulate_records, spec_from_dict
+
+
+def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=None) -> dict:
+    """Simulate the ``spec.n_calib`` fault-free calibration records and calibrate every method on them
+    (:func:`calibrate`). Returns {'calibration', 'timing'}."""
+    need = check_models(system, models, spec)
+    dev = default_device(device)
+    timing, timing_src = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0}, {}
+    t0 = time.perf_counter()
+    rows = calibration_rows(spec)
+    t, y, _ = simulate_records(system, spec, rows, dt, stream=1, n_total=spec.n_calib, device=dev)
+    timing["simulate"] += time.perf_counter() - t0
+    src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
+    timing["residuals"] = sum(timing_src.values())
+    timing["sources"] = timing_src
+    timing["n_records"] = int(spec.n_calib)
+    return {"calibration": calibrate(src, spec.methods, t, spec), "timing": timing, "dt": float(dt)}
+
+
+def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dict, rows: pd.DataFrame,
+                  n_total: int, device=None, progress: bool = False) -> dict:
+    """Decisions of every method on the evaluation records ``rows`` (a subset of :func:`scenarios`,
+    of ``n_total`` records in all), in batches of ``spec.chunk``. Returns {'decisions', 'timing'}."""
+    need = check_models(system, models, spec)
+    dev = default_device(device)
+    timing, timing_src = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0}, {}
+    decisions = []
+    batches = [rows.iloc[i:i + spec.chunk] for i in range(0, len(rows), spec.chunk)]
+    if progress:
+        from tqdm import tqdm
+        batches = tqdm(batches, desc="benchmark")
+    n_t = 0
+    for part in batches:
+        t0 = time.perf_counter()
+        t, y, _ = simulate_records(system, spec, part, dt, stream=2, n_total=n_total, device=dev)
+        timing["simulate"] += time.perf_counter() - t0
+        src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
+        start = int(np.argmax(t >= spec.t_start - 1e-12))
+        n_t = len(t)
+        t0 = time.perf_counter()
+        for m in spec.methods:
+            D = statistic(src, cal[m], "D", spec, start)
+            Iso = D if cal[m]["I"]["source"] == cal[m]["D"]["source"] else statistic(src, cal[m], "I", spec, start)
+            dec = evaluate_method(D, Iso, cal[m]["D"]["h"], cal[m]["I"]["h"], t, part, spec)
+            dec.insert(0, "method", m)
+            decisions.append(dec)
+        timing["decide"] += time.perf_counter() - t0
+    timing["residuals"] = sum(timing_src.values())
+    timing["sources"] = timing_src
+    timing["n_records"] = int(len(rows))
+    timing["samples_per_record"] = int(n_t)
+    return {"decisions": pd.concat(decisions, ignore_index=True), "timing": timing}
+
+
+def gather(spec: BenchmarkSpec, n_y: int, cal_part: dict, parts: list, dt: float) -> dict:
+    """One benchmark result from its calibration and its chunks (in any order): the decisions of all
+    records, sorted by method, multiplier and run, and the timings summed."""
+    rows_all = scenarios(spec, n_y)
+    dec = pd.concat([p["decisions"] for p in parts], ignore_index=True)
+    order = {m: k for k, m in enumerate(spec.methods)}
+    dec = (dec.assign(_m=dec["method"].map(order)).sort_values(["_m", "multiplier", "run"], kind="stable")
+           .drop(columns="_m").reset_index(drop=True))
+    if sorted(dec["run"].unique()) != sorted(rows_all["run"]):
+        raise ValueError("parts: the chunks do not cover the scenario grid exactly once")
+    timing = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0, "sources": {}}
+    for p in [cal_part] + list(parts):
+        for k in ("simulate", "residuals", "decide"):
+            timing[k] += p["timing"][k]
+        for k, v in p["timing"]["sources"].items():
+            timing["sources"][k] = timing["sources"].get(k, 0.0) + v
+    timing["n_records"] = int(len(rows_all) + spec.n_calib)
+    timing["samples_per_record"] = max(p["timing"].get("samples_per_record", 0) for p in parts)
+    timing["jobs"] = len(parts)
+    return {"scenarios": rows_all, "decisions": dec.merge(rows_all, on="run"),
+            "calibration": cal_part["calibration"], "timing": timing,
+            "monitored_s": spec.t_end - spec.t_start, "t_end": spec.t_end, "dt": dt, "spec": spec.to_dict()}
+
+
+def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=None,
+                  progress: bool = True, n_jobs: int = 1) -> dict:
+    """Calibrate every method on ``spec.n_calib`` fault-free records, then evaluate them on the
+    scenario grid, in one process: the same records and decisions as the book's workflow, which runs
+    the calibration and each of the ``n_jobs`` chunks (:func:`chunk_rows`) as jobs of their own.
+    ``models``: {'paper': KKLObserver, 'geometry': KKLObserver, 'bank': {i: KKLObserver}} as needed by
+    ``spec.methods``. Returns {'scenarios', 'decisions', 'calibration', 'timing', ...}."""
+    cal = calibrate_run(system, models, spec, dt, device)
+    rows_all = scenarios(spec, system.n_y)
+    parts = [evaluate_rows(system, models, spec, dt, cal["calibration"], chunk_rows(rows_all, k, n_jobs),
+                           len(rows_all), device, progress) for k in range(n_jobs)]
+    return gather(spec, system.n_y, cal, parts, dt)
+
+
+def _timed_sources(models, system, t, y, spec, need, dev, timing_src):
+    out = {}
+    for s in sorted(need):
+        if s in out:
+            continue
+        t0 = time.perf_counter()
+        got = sources(models, system, t, y, spec, {s}, device=dev)
+        el = time.perf_counter() - t0
+        key = s.split("_", 1)[1] if s.startswith(("r_", "dr_")) else s
+        timing_src[key] = timing_src.get(key, 0.0) + el
+        out.update(got)
+    return out
+
+
+def _cal_to_json(cal: dict) -> dict:
+    return {m: {"rule": c["rule"], **{role: {k: np.asarray(v).tolist() if k != "source" else v
+                                             for k, v in c[role].items()} for role in ("D", "I")}}
+            for m, c in cal.items()}
+
+
+def _cal_from_json(cal: dict) -> dict:
+    return {m: {"rule": c["rule"], **{role: {k: (np.asarray(v, dtype=np.float64) if k != "source" else v)
+                                             for k, v in c[role].items()} for role in ("D", "I")}}
+            for m, c in cal.items()}
+
+
+def save_calibration(part: dict, path, spec: BenchmarkSpec) -> None:
+    from ..artifacts import atomic_write_json
+    atomic_write_json(path, {"spec": spec.to_dict(), "calibration": _cal_to_json(part["calibration"]),
+                             "timing": part["timing"], "dt": part["dt"]})
+
+
+def load_calibration(path, spec: BenchmarkSpec | None = None) -> dict:
+    """The saved calibration; refused when ``spec`` differs from the one it was made for."""
+    import json
+    from pathlib import Path
+
+    from ..artifacts import require
+    d = json.loads(require(Path(path), "benchmark calibration").read_text())
+    _check_spec(d["spec"], spec, path)
+    return {"calibration": _cal_from_json(d["calibration"]), "timing": d["timing"], "dt": d["dt"],
+            "spec": spec_from_dict(d["spec"])}
+
+
+def _check_spec(saved: dict, spec, path) -> None:
+    if spec is None:
+        return
+    from ..artifacts import diff_keys
+    bad = diff_keys(spec.to_dict(), saved)
+    if bad:
+        raise ValueError(f"{path}: made for another benchmark specification: " + "; ".join(bad))
+
+
+def save_part(part: dict, stem, spec: BenchmarkSpec) -> None:
+    """One chunk's decisions (``<stem>.csv.gz``) and timing (``<stem>.json``), each written atomically."""
+    from pathlib import Path
+
+    from ..artifacts import atomic_write_bytes, atomic_write_json
+    stem = Path(stem)
+    import io
+    buf = io.BytesIO()
+    part["decisions"].to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
+    atomic_write_bytes(stem.with_name(stem.name + ".csv.gz"), buf.getvalue())
+    atomic_write_json(stem.with_name(stem.name + ".json"), {"spec": spec.to_dict(), "timing": part["timing"]})
+
+
+def load_part(stem, spec: BenchmarkSpec | None = None) -> dict:
+    import json
+    from pathlib import Path
+    stem = Path(stem)
+    meta = json.loads(stem.with_name(stem.name + ".json").read_text())
+    _check_spec(meta["spec"], spec, stem)
+    return {"decisions": pd.read_csv(stem.with_name(stem.name + ".csv.gz")), "timing": meta["timing"]}
+
+
+def save_results(res: dict, directory, label: str) -> dict:
+    """Write the decisions (CSV, gzip) and a JSON summary atomically under ``directory``."""
+    import io
+    from pathlib import Path
+
+    from ..artifacts import atomic_write_bytes, atomic_write_json
+    directory = Path(directory)
+    buf = io.BytesIO()
+    res["decisions"].to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
+    atomic_write_bytes(directory / f"{label}_decisions.csv.gz", buf.getvalue())
+    meta = {"label": label, "timing": res["timing"], "calibration": _cal_to_json(res["calibration"]),
+            "monitored_s": res["monitored_s"], "dt": res["dt"], "t_end": res["t_end"], "spec": res.get("spec")}
+    atomic_write_json(directory / f"{label}.json", meta)
+    return meta
+
+
+def load_results(directory, label: str, spec: BenchmarkSpec | None = None) -> dict:
+    """The saved result of :func:`save_results` (refused when ``spec`` differs from the saved one)."""
+    import json
+    from pathlib import Path
+
+    from ..artifacts import require
+    directory = Path(directory)
+    meta = json.loads(require(directory / f"{label}.json", "benchmark").read_text())
+    _check_spec(meta.get("spec") or {}, spec, directory / f"{label}.json")
+    dec = pd.read_csv(require(directory / f"{label}_decisions.csv.gz", "benchmark"))
+    sp = spec_from_dict(meta["spec"])
+    return {"decisions": dec, "calibration": _cal_from_json(meta["calibration"]), "timing": meta["timing"],
+            "monitored_s": meta["monitored_s"], "dt": meta["dt"], "t_end": meta["t_end"], "spec": meta["spec"],
+            "scenarios": dec[dec["multiplier"] == dec["multiplier"].iloc[0]].drop_duplicates("run")[
+                ["kind", "sensor", "magnitude", "rep", "onset", "run"]].reset_index(drop=True),
+            "spec_obj": sp}
+
+
+def obtain_results(system, models: dict, spec: BenchmarkSpec, dt: float, directory, label: str,
+                   progress: bool = False):
+    """(result, how): the saved result of ``label`` under ``directory`` when it was made for exactly
+    ``spec`` (``how = "loaded"``), else the benchmark run now and saved (``"ran"``). Inside the book's
+    workflow the benchmark's own jobs make it, and a missing or mismatched result raises instead."""
+    from ..artifacts import build_mode
+    try:
+        return load_results(directory, label, spec), "loaded"
+    except (FileNotFoundError, ValueError) as e:
+        if build_mode():
+            raise RuntimeError(f"benchmark {label!r}: {e}; in the book's workflow the benchmark jobs make it "
+                               "(a notebook never runs the benchmark there)") from None
+    res = run_benchmark(system, models, spec, dt, progress=progress)
+    save_results(res, directory, label)
+    return res, "ran"
