@@ -1,0 +1,209 @@
+"""The verdicts of :func:`kkl_fdi.ledger.claims`: every row is reproduced on a synthetic record that meets
+its rule, and each verdict flips when one of its conditions fails.
+
+The records are built by hand (the shape :func:`kkl_fdi.fdi.score_case` saves, read back from JSON, so the
+sensor keys are strings); the thresholds are written with :func:`kkl_fdi.bounds.save_thresholds` beside a
+stub observer folder under the test's own artefact folder (conftest). The last row reads the noisy test set
+and the observer; those two loads and the error computation are replaced by stubs.
+"""
+import copy
+import json
+from types import SimpleNamespace
+
+import pytest
+
+from kkl_fdi import ledger, pipeline
+from kkl_fdi.bounds import save_thresholds
+
+V = "paper"
+ROWS = ["a", "b", "c", "d", "e", "r_delta", "robust", "tau", "estimation"]
+
+
+def _sensor(detection_delay=0.01, isolation_delay=0.02, at_onset=True):
+    return {"onset": 5.0, "detection_delay": detection_delay, "isolation_delay": isolation_delay,
+            "detected_at_onset": at_onset, "isolated_at_onset": at_onset}
+
+
+def _score(sensors, detected=True, detection_delay=0.01, healthy=()):
+    return {"detected": detected, "detection_delay": detection_delay, "false_alarm_before_onset": False,
+            "sensors": sensors, "isolated_healthy": list(healthy), "isolated_before_onset": []}
+
+
+def good_meta():
+    """Case records on which every case claim is reproduced."""
+    scores = {"a": _score({"4": _sensor()}),
+              "b": _score({"1": _sensor(), "5": _sensor()}),
+              "c": _score({"2": _sensor(detection_delay=0.3, isolation_delay=None, at_onset=False)}),
+              "d": _score({"3": _sensor(detection_delay=0.8, isolation_delay=1.2, at_onset=False)}),
+              "e": _score({"3": _sensor(detection_delay=0.6, isolation_delay=0.9, at_onset=False)})}
+    return json.loads(json.dumps({c: {"scores": {V: s}} for c, s in scores.items()}))
+
+
+def good_thresholds():
+    det = {"tau": [0.3] * 5, "tau_printed": [0.2] * 5, "tau_empirical": [0.1] * 5,
+           "false_alarm_runs": {"tau_printed": 0.0}}
+    iso = {"r_delta_paper": 4.74, "r_delta_noisy": 9.0, "false_isolation_runs": {"paper": 0.0, "noisy": 0.0}}
+    return det, iso
+
+
+@pytest.fixture
+def run(monkeypatch):
+    """``run(meta=None, det=None, iso=None, errors=None)`` → {row name: verdict} (and the rows)."""
+    d = pipeline.observer_dir(V)
+    d.mkdir(parents=True)
+    (d / "config.json").write_text(json.dumps({"variant": V}))
+    monkeypatch.setattr(ledger.pipeline, "load_dataset", lambda name, root=None: SimpleNamespace(y=[0] * 7))
+    monkeypatch.setattr(ledger.pipeline, "load_observer", lambda v, root=None: object())
+
+    def go(meta=None, det=None, iso=None, errors=None):
+        det0, iso0 = good_thresholds()
+        save_thresholds(d, "detection", det or det0, {})
+        save_thresholds(d, "isolation", iso or iso0, {})
+        e = errors or {"median": 0.05, "p95": 0.3}
+        monkeypatch.setattr(ledger, "estimation_errors", lambda obs, ds: e)
+        rows = ledger.claims(V, meta or good_meta())
+        assert len(rows) == len(ROWS)
+        for claim, measured, ok in rows:
+            assert isinstance(claim, str) and isinstance(measured, str) and isinstance(ok, bool)
+        return dict(zip(ROWS, (r[2] for r in rows))), rows
+    return go
+
+
+def only_false(verdicts, *names):
+    """Exactly the rows ``names`` differ; every other row is still reproduced."""
+    return {k for k, ok in verdicts.items() if not ok} == set(names)
+
+
+def test_all_reproduced(run):
+    verdicts, rows = run()
+    assert all(verdicts.values()), verdicts
+    # the rows are the ones named, in order (a)–(e), then r_Δ, robustness, τ_i, estimation
+    assert [r[0][:3] for r in rows[:5]] == ["(a)", "(b)", "(c)", "(d)", "(e)"]
+    assert rows[5][0].startswith("r_Δ") and rows[6][0].startswith("robust")
+    assert rows[7][0].startswith("τ_i") and rows[8][0].startswith("estimation")
+    assert "7 noisy test runs" in rows[8][1]
+
+
+def _edit(path, value):
+    meta = good_meta()
+    *keys, last = path
+    node = meta
+    for k in keys:
+        node = node[k]
+    node[last] = value
+    return meta
+
+
+S = ("scores", V)
+
+CASE_FLIPS = [
+    # (a): sensor 4 must cross its τ, be isolated, and no healthy sensor may be isolated
+    (("a", *S, "sensors", "4", "detection_delay"), None, ["a"]),
+    (("a", *S, "sensors", "4", "isolation_delay"), None, ["a"]),
+    (("a", *S, "isolated_healthy"), [2], ["a"]),
+    # (b): sensors 1 and 5 each detected and isolated within the onset window; sensor 1's detection at
+    # onset is also the τ_i row's evidence that the threshold detects a fault
+    (("b", *S, "sensors", "1", "detected_at_onset"), False, ["b", "tau"]),
+    (("b", *S, "sensors", "1", "isolated_at_onset"), False, ["b"]),
+    (("b", *S, "sensors", "5", "detected_at_onset"), False, ["b"]),
+    (("b", *S, "sensors", "5", "isolated_at_onset"), False, ["b"]),
+    # (c): detected, but sensor 2 not isolated, and no healthy sensor isolated
+    (("c", *S, "detected"), False, ["c"]),
+    (("c", *S, "sensors", "2", "isolation_delay"), 0.4, ["c"]),
+    (("c", *S, "isolated_healthy"), [1], ["c"]),
+    # (d), (e): sensor 3 detected and isolated (after a delay), no healthy sensor isolated
+    (("d", *S, "sensors", "3", "detection_delay"), None, ["d"]),
+    (("d", *S, "sensors", "3", "isolation_delay"), None, ["d"]),
+    (("d", *S, "isolated_healthy"), [5], ["d"]),
+    (("e", *S, "sensors", "3", "detection_delay"), None, ["e"]),
+    (("e", *S, "sensors", "3", "isolation_delay"), None, ["e"]),
+    (("e", *S, "isolated_healthy"), [1, 2], ["e"]),
+]
+
+
+@pytest.mark.parametrize("path, value, rows", CASE_FLIPS,
+                         ids=[f"{p[0]}-{p[-2]}-{p[-1]}={v}" for p, v, _ in CASE_FLIPS])
+def test_case_verdict_flips(run, path, value, rows):
+    verdicts, _ = run(meta=_edit(path, value))
+    assert only_false(verdicts, *rows), verdicts
+
+
+def test_case_claims_do_not_need_onset_for_delayed_cases(run):
+    """(a), (d) and (e) ask for detection and isolation, not within the onset window; (c) for no isolation."""
+    meta = good_meta()
+    for c, s in (("a", "4"), ("d", "3"), ("e", "3")):
+        meta[c]["scores"][V]["sensors"][s].update(detected_at_onset=False, isolated_at_onset=False,
+                                                   detection_delay=3.0, isolation_delay=4.0)
+    verdicts, _ = run(meta=meta)
+    assert all(verdicts.values()), verdicts
+
+
+def test_case_c_detection_delay_may_be_none(run):
+    """(c) is about the record as a whole: a detection counts even when its delay is not defined."""
+    verdicts, rows = run(meta=_edit(("c", *S, "detection_delay"), None))
+    assert all(verdicts.values()), verdicts
+    assert "after –" in rows[2][1]
+
+
+@pytest.mark.parametrize("rd, ok", [(4.74, True), (4.74 * 1.2, True), (4.74 * 0.8, True),
+                                    (4.74 * 1.21, False), (4.74 * 0.79, False), (0.5, False), (40.0, False)])
+def test_r_delta_within_20_percent(run, rd, ok):
+    _, iso = good_thresholds()
+    iso["r_delta_paper"] = rd
+    verdicts, _ = run(iso=iso)
+    assert only_false(verdicts, *([] if ok else ["r_delta"])), verdicts
+
+
+def test_r_delta_uses_the_paper_definition_not_the_noisy_one(run):
+    _, iso = good_thresholds()
+    iso["r_delta_noisy"] = 4.74      # the noise-calibrated value does not decide the row
+    iso["r_delta_paper"] = 1.0
+    verdicts, _ = run(iso=iso)
+    assert only_false(verdicts, "r_delta"), verdicts
+
+
+def test_r_delta_reference_is_a_parameter(run, monkeypatch):
+    _, iso = good_thresholds()
+    iso["r_delta_paper"] = 10.0
+    verdicts, _ = run(iso=iso)
+    assert not verdicts["r_delta"]
+    rows = ledger.claims(V, good_meta(), paper_r_delta=10.0)
+    assert rows[5][2]
+
+
+@pytest.mark.parametrize("fa_printed, fa_paper, fa_noisy, rows", [
+    (0.01, 0.01, 0.0, []),                  # 1 % of runs is still within the rule
+    (0.02, 0.0, 0.0, ["robust", "tau"]),    # false alarms at τ_i as printed: both rows that use it differ
+    (0.0, 0.02, 0.0, ["robust"]),           # false isolations at the paper's r_Δ
+    (0.0, 0.0, 1.0, []),                    # the noise-calibrated r_Δ is reported, not judged
+])
+def test_false_alarm_rates(run, fa_printed, fa_paper, fa_noisy, rows):
+    det, iso = good_thresholds()
+    det["false_alarm_runs"]["tau_printed"] = fa_printed
+    iso["false_isolation_runs"].update(paper=fa_paper, noisy=fa_noisy)
+    verdicts, _ = run(det=det, iso=iso)
+    assert only_false(verdicts, *rows), verdicts
+
+
+@pytest.mark.parametrize("median, p95, ok", [(0.05, 0.3, True), (0.0999, 0.4999, True), (0.1, 0.3, False),
+                                             (0.05, 0.5, False), (0.2, 0.9, False)])
+def test_estimation_stability(run, median, p95, ok):
+    verdicts, rows = run(errors={"median": median, "p95": p95})
+    assert only_false(verdicts, *([] if ok else ["estimation"])), verdicts
+    assert f"{median:.3f} rad" in rows[8][1]
+
+
+def test_only_the_variant_asked_for_is_read(run):
+    meta = good_meta()
+    for c in meta:
+        bad = copy.deepcopy(meta[c]["scores"][V])
+        bad["isolated_healthy"] = [1]
+        meta[c]["scores"]["geometry"] = bad
+    verdicts, _ = run(meta=meta)
+    assert all(verdicts.values()), verdicts
+
+
+def test_missing_thresholds_name_the_notebook(run):
+    (pipeline.observer_dir(V) / "thresholds_detection.json").unlink(missing_ok=True)
+    with pytest.raises(FileNotFoundError, match="04_bounds"):
+        ledger.claims(V, good_meta())
