@@ -107,6 +107,7 @@ CASE_FLIPS = [
     (("b", *S, "sensors", "1", "isolated_at_onset"), False, ["b"]),
     (("b", *S, "sensors", "5", "detected_at_onset"), False, ["b"]),
     (("b", *S, "sensors", "5", "isolated_at_onset"), False, ["b"]),
+    (("b", *S, "isolated_healthy"), [3], ["b"]),
     # (c): detected, but sensor 2 not isolated, and no healthy sensor isolated
     (("c", *S, "detected"), False, ["c"]),
     (("c", *S, "sensors", "2", "isolation_delay"), 0.4, ["c"]),

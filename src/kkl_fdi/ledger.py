@@ -30,11 +30,11 @@ def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74
                  f"own residual over τ after {fmt(a['detection_delay'])}, isolated after {fmt(a['isolation_delay'])}; "
                  f"healthy sensors isolated: {S['a']['isolated_healthy'] or 'none'}", ok))
     b1, b5 = S["b"]["sensors"]["1"], S["b"]["sensors"]["5"]
-    ok = all(s["detected_at_onset"] and s["isolated_at_onset"] for s in (b1, b5))
+    ok = all(s["detected_at_onset"] and s["isolated_at_onset"] for s in (b1, b5)) and not S["b"]["isolated_healthy"]
     rows.append(("(b) sensors 1 and 5 are each detected and isolated at onset",
                  f"sensor 1: over τ after {fmt(b1['detection_delay'])}, isolated after "
                  f"{fmt(b1['isolation_delay'])}; sensor 5: over τ after {fmt(b5['detection_delay'])}, isolated after "
-                 f"{fmt(b5['isolation_delay'])}", ok))
+                 f"{fmt(b5['isolation_delay'])}; healthy sensors isolated: {S['b']['isolated_healthy'] or 'none'}", ok))
     c2 = S["c"]["sensors"]["2"]
     ok = S["c"]["detected"] and c2["isolation_delay"] is None and not S["c"]["isolated_healthy"]
     rows.append(("(c) the smooth fault is detected but not isolated",
