@@ -5,6 +5,7 @@ import pytest
 
 from kkl_fdi import benchmark as bm
 from kkl_fdi.faults import KINDS
+from kkl_fdi.simulate import PAPER_DT
 from kkl_fdi.systems import kuramoto
 from kkl_fdi.utils import wrap
 
@@ -88,7 +89,7 @@ def test_ukf_converges_on_a_fault_free_run():
     from kkl_fdi.scenario import simulate_case
     from kkl_fdi.ukf import ukf
     s = kuramoto()
-    sim = simulate_case(s, None, [], sigma=0.02, seed=1, t_end=10.0, dt=30 / 3999)
+    sim = simulate_case(s, [], sigma=0.02, seed=1, t_end=10.0, dt=PAPER_DT)
     out = ukf(s, sim["t"], sim["y"], sigma_w=0.02, sigma_v=0.02)
     late = sim["t"] > 5.0
     un = [j for j in range(s.n_x) if j not in s.measured]
@@ -124,7 +125,7 @@ def test_bank_isolates_a_large_step_on_each_sensor():
                       lambda_pde=0.0, noise_v=0.01)
     bank = {k: o for k, (o, _) in bank.items()}
     for k in (1, 2, 3):
-        sim = simulate_case(s, d, [{"kind": "bias", "sensor": k, "onset": 5.0, "magnitude": 2.5}], sigma=0.01,
+        sim = simulate_case(s, [{"kind": "bias", "sensor": k, "onset": 5.0, "magnitude": 2.5}], sigma=0.01,
                             seed=k, t_end=10.0, dt=ds.dt)
         r = bank_residuals(bank, s, sim["t"], sim["y"])
         post = r[sim["t"] > 6.0].mean(0)
@@ -188,7 +189,7 @@ def test_a_record_is_the_same_whichever_batch_simulates_it():
     spec = bm.BenchmarkSpec(kinds=["noise", "bias"], magnitudes={"noise": [0.5], "bias": [1.0]}, n_seeds=2,
                             n_fault_free=2, t_end=6.0, onset_range=(2.0, 3.0), window=3.0)
     rows = bm.scenarios(spec, s.n_y)
-    dt = 30 / 3999
+    dt = PAPER_DT
     _, y_all, x_all = bm.simulate_records(s, spec, rows, dt, stream=2, n_total=len(rows))
     part = bm.chunk_rows(rows, 1, 2)
     assert 0 < len(part) < len(rows) and (part["rep"] % 2 == 1).all()
@@ -254,3 +255,30 @@ def test_the_field_kinds_are_in_the_default_grid_and_simulate():
             i = r.sensor - 1
             assert np.allclose(y[b, k5:, i], y[b, k5 - 1, i], rtol=0, atol=1e-12)
             assert np.ptp(x[b, k5:, s.measured[i]]) > 0.1      # the true phase moves on
+
+
+def test_simulate_batch_records_are_independent_and_faults_stay_on_their_record():
+    """The one batched simulator: a record of a batch is the record simulated alone, a fault changes
+    only its own record and sensor, and simulate_case is its one-record case."""
+    from kkl_fdi.scenario import simulate_batch, simulate_case
+    s = kuramoto()
+    t = PAPER_DT * np.arange(400)
+    rng = np.random.default_rng(1)
+    x0 = rng.uniform(-2, 2, (2, s.n_x))
+    w, v = rng.standard_normal((2, 399, s.n_x)), rng.standard_normal((2, 400, s.n_y))
+    fl = [[], [{"kind": "bias", "sensor": 3, "onset": 1.0, "magnitude": 0.5}]]
+    both = simulate_batch(s, x0, t, 0.02, w, v, fl)
+    alone = simulate_batch(s, x0[1:], t, 0.02, w[1:], v[1:], fl[1:])
+    # equal up to the rounding of the batched matrix products of f
+    assert np.allclose(both["y"][1], alone["y"][0], rtol=0, atol=1e-12)
+    assert np.allclose(both["x"][1], alone["x"][0], rtol=0, atol=1e-12)
+    free = simulate_batch(s, x0, t, 0.02, w, v, None)
+    assert np.array_equal(free["y"][0], both["y"][0])
+    d = both["y"][1] - free["y"][1]
+    assert np.allclose(d[t >= 1.0, 2], 0.5) and not d[:, [0, 1, 3, 4]].any() and not d[t < 1.0].any()
+    case = simulate_case(s, [], sigma=0.02, seed=4, t_end=2.0)
+    n = case["t"].size
+    w1 = np.random.default_rng(5).standard_normal((1, n - 1, s.n_x))
+    v1 = np.random.default_rng(6).standard_normal((1, n, s.n_y))
+    one = simulate_batch(s, case["x0"][None], case["t"], 0.02, w1, v1)
+    assert np.array_equal(one["y"][0], case["y"])

@@ -91,7 +91,7 @@ def model(tmp_path_factory):
                       progress=False, seed=0)
     obs = KKLObserver(system, design, "geometry", T, Ts, {"dt": ds.dt})
     obs.save(d / "obs")
-    clean = simulate_case(system, design, [], sigma=0.0, seed=5, t_end=8.0, dt=ds.dt)
+    clean = simulate_case(system, [], sigma=0.0, seed=5, t_end=8.0, dt=ds.dt)
     r = np.abs(clean["y"] - obs.estimate(clean["t"], clean["y"]).y_hat)[clean["t"] >= 1.0]
     tau = (3 * r.max(0) + 0.05).tolist()
     dr = np.abs(np.diff(r, axis=0)).max() / ds.dt
@@ -104,9 +104,9 @@ def model(tmp_path_factory):
 def test_detection_fires_on_step_not_on_clean(model):
     path, obs = model
     det = Detector.from_thresholds(obs, path)
-    clean = simulate_case(obs.system, obs.design, [], sigma=0.0, seed=5, t_end=8.0, dt=obs.meta["dt"])
+    clean = simulate_case(obs.system, [], sigma=0.0, seed=5, t_end=8.0, dt=obs.meta["dt"])
     assert det.run(clean["t"], clean["y"]).detection_time is None
-    faulty = simulate_case(obs.system, obs.design, [Fault("bias", 2, onset=4.0, magnitude=3.0)], sigma=0.0,
+    faulty = simulate_case(obs.system, [Fault("bias", 2, onset=4.0, magnitude=3.0)], sigma=0.0,
                            seed=5, t_end=8.0, dt=obs.meta["dt"])
     res = det.run(faulty["t"], faulty["y"])
     assert res.detection_time is not None and 4.0 <= res.detection_time < 4.1
@@ -119,7 +119,7 @@ def test_online_equals_whole_record_and_nan(model):
     path, obs = model
     det = Detector.from_thresholds(obs, path)
     faults = [Fault("bias", 1, onset=3.0), Fault("bias", 5, onset=6.0)]
-    sim = simulate_case(obs.system, obs.design, faults, sigma=0.02, seed=3, t_end=8.0,
+    sim = simulate_case(obs.system, faults, sigma=0.02, seed=3, t_end=8.0,
                         dt=obs.meta["dt"])
     full = det.run(sim["t"], sim["y"])
     on = det.online(obs.meta["dt"])
@@ -208,7 +208,7 @@ def test_blocks_give_the_decisions_of_the_whole_record(model):
     as the whole record at once."""
     path, obs = model
     det = Detector.from_thresholds(obs, path)
-    sim = simulate_case(obs.system, obs.design, [Fault("bias", 2, onset=4.0), Fault("failure", 4, onset=6.0)],
+    sim = simulate_case(obs.system, [Fault("bias", 2, onset=4.0), Fault("failure", 4, onset=6.0)],
                         sigma=0.02, seed=5, t_end=8.0, dt=obs.meta["dt"])
     t, y = sim["t"], sim["y"]
     full = det.run(t, y)
@@ -232,7 +232,7 @@ def test_an_invalid_reading_is_a_fault_of_its_sensor_not_poison(model, bad):
     The whole-record form and the online form agree."""
     path, obs = model
     det = Detector.from_thresholds(obs, path)
-    sim = simulate_case(obs.system, obs.design, [Fault("bias", 5, onset=6.0, magnitude=1.0)], sigma=0.02, seed=7,
+    sim = simulate_case(obs.system, [Fault("bias", 5, onset=6.0, magnitude=1.0)], sigma=0.02, seed=7,
                         t_end=8.0, dt=obs.meta["dt"])
     t, y = sim["t"], sim["y"].copy()
     k = int(np.searchsorted(t, 2.0))
@@ -257,7 +257,7 @@ def test_an_invalid_reading_is_a_fault_of_its_sensor_not_poison(model, bad):
 def test_missing_readings_are_held_counted_and_not_alarms(model):
     path, obs = model
     det = Detector.from_thresholds(obs, path)
-    sim = simulate_case(obs.system, obs.design, [], sigma=0.02, seed=8, t_end=6.0, dt=obs.meta["dt"])
+    sim = simulate_case(obs.system, [], sigma=0.02, seed=8, t_end=6.0, dt=obs.meta["dt"])
     t, y = sim["t"], sim["y"].copy()
     y[300, 1] = np.nan
     y[301:305, :] = np.nan
@@ -510,7 +510,7 @@ def test_cusum_detector_is_the_same_whole_in_blocks_and_online(cusum_model):
     h1, h01 = cu["calibrations"]["1"]["h"], cu["calibrations"]["0.1"]["h"]
     assert all(a < b for a, b in zip(h1, h01))            # fewer false alarms need higher thresholds
     det = Detector(obs, np.inf, np.inf, 1.0, cusum={**{k: cu[k] for k in ("mu", "sd", "drift")}, "h": h1})
-    sim = simulate_case(obs.system, obs.design, [Fault("bias", 2, onset=4.0, magnitude=3.0)], sigma=0.02, seed=3,
+    sim = simulate_case(obs.system, [Fault("bias", 2, onset=4.0, magnitude=3.0)], sigma=0.02, seed=3,
                         t_end=8.0, dt=obs.meta["dt"])
     whole = det.run(sim["t"], sim["y"])
     e = (whole.r - np.asarray(cu["mu"])) / np.asarray(cu["sd"]) - cu["drift"]

@@ -6,6 +6,7 @@ import pytest
 
 from kkl_fdi import limit
 from kkl_fdi.design import ObserverDesign
+from kkl_fdi.simulate import PAPER_DT
 
 
 def test_a_step_on_sensor_i_moves_z_exactly_along_its_direction():
@@ -13,7 +14,7 @@ def test_a_step_on_sensor_i_moves_z_exactly_along_its_direction():
     by the same amount whatever the record, and twice as much for twice the bias."""
     d = ObserverDesign(10, 5)
     rng = np.random.default_rng(0)
-    dt, T = 30 / 3999, 800
+    dt, T = PAPER_DT, 800
     t = dt * np.arange(T)
     y = np.cumsum(0.01 * rng.standard_normal((2, T, 5)), axis=1)
     step = (t >= 2.0).astype(float)

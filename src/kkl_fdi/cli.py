@@ -413,7 +413,7 @@ def cmd_simulate(a) -> int:
         raise CLIError(f"--sigma: must be ≥ 0, got {a.sigma}")
     obs = _load(_model_dir(a.model))
     try:
-        sim = simulate_case(obs.system, obs.design, faults, sigma=a.sigma, seed=a.seed, t_end=a.t_end,
+        sim = simulate_case(obs.system, faults, sigma=a.sigma, seed=a.seed, t_end=a.t_end,
                             dt=obs.meta.get("dt"))
     except ValueError as e:
         raise CLIError(str(e)) from None

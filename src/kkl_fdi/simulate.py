@@ -26,6 +26,24 @@ def time_grid(t_end: float = PAPER_T_END, n_samples: int = PAPER_N_SAMPLES, t_st
     return np.linspace(t_start, t_end, int(n_samples))
 
 
+def rk4_step(f, x, dt: float, w=None):
+    """One classical RK4 step of ẋ = f(x) + w over ``dt``, with w held constant over the step (book
+    eq. {eq}`eq-system`, the paper's system_state); ``w=None`` is the noise-free step. The one RK4 step
+    of the package: :func:`rk4` and the UKF's prediction (:mod:`kkl_fdi.ukf`) both take it. Works on
+    numpy arrays and torch tensors alike."""
+    if w is None:
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+    else:
+        k1 = f(x) + w
+        k2 = f(x + 0.5 * dt * k1) + w
+        k3 = f(x + 0.5 * dt * k2) + w
+        k4 = f(x + dt * k3) + w
+    return x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None,
         device=None, stats: dict | None = None,
         noise: np.ndarray | None = None) -> np.ndarray:
@@ -61,22 +79,13 @@ def rk4(system, x0, t: np.ndarray, sigma_w: float = 0.0, seed: int | None = None
     if noise is not None:
         w_max = float(np.abs(noise).max()) if noise.size else 0.0
     for k, dt in enumerate(dts):
-        # w is held over the step: k_j = f(·) + w (the same operations, in the same order, as a closure)
+        w = None
         if gen is not None or noise is not None:
             w_np = sigma_w * gen.standard_normal(x0.shape) if noise is None else noise[:, k]
             if noise is None:
                 w_max = max(w_max, float(np.abs(w_np).max()))
             w = w_np if dev.type == "cpu" else __import__("torch").as_tensor(w_np, device=dev)
-            f1 = f(x) + w
-            f2 = f(x + 0.5 * dt * f1) + w
-            f3 = f(x + 0.5 * dt * f2) + w
-            f4 = f(x + dt * f3) + w
-        else:
-            f1 = f(x)
-            f2 = f(x + 0.5 * dt * f1)
-            f3 = f(x + 0.5 * dt * f2)
-            f4 = f(x + dt * f3)
-        x = x + (dt / 6.0) * (f1 + 2 * f2 + 2 * f3 + f4)
+        x = rk4_step(f, x, dt, w)
         out[:, k + 1] = to_np(x)
     if stats is not None:
         stats["w_abs_max"] = w_max

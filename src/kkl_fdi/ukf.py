@@ -18,15 +18,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .simulate import rk4_step
 from .utils import default_device, time_steps
-
-
-def _rk4_step(f, x, dt):
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    return x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=None,
@@ -113,7 +106,7 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
     x_hat[:, 0] = x.cpu().numpy()
     for k in range(1, len(t)):
         Xs = sigma_points(x, P)
-        Xp = _rk4_step(f, Xs.reshape(-1, n_x), float(dts[k - 1])).reshape(B, n_sig, n_x)
+        Xp = rk4_step(f, Xs.reshape(-1, n_x), float(dts[k - 1])).reshape(B, n_sig, n_x)
         xp = torch.einsum("s,bsi->bi", wm, Xp)
         dX = Xp - xp[:, None]
         Pp = torch.einsum("s,bsi,bsj->bij", wc, dX, dX) + Q

@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 
 from ..data import lhs
-from ..faults import KINDS, PAPER_KINDS, Fault, apply
-from ..simulate import rk4
+from ..faults import KINDS, PAPER_KINDS, Fault
+from ..scenario import simulate_batch
 from .rules import METHODS, available_methods
 
 DEFAULT_MAGNITUDES = {"failure": [1.0], "bias": [0.1, 0.5, 1.0], "sigmoid": [0.1, 0.5, 1.0],
@@ -189,19 +189,12 @@ def simulate_records(system, spec: BenchmarkSpec, rows: pd.DataFrame, dt: float,
     runs = rows["run"].to_numpy()
     if runs.max() >= n_total:
         raise ValueError(f"n_total: run {runs.max()} is beyond the {n_total} records of the set")
-    x0_all = lhs(int(n_total), system.box, system.n_x, base)
-    x0 = x0_all[runs]
-    w = np.stack([spec.sigma * np.random.default_rng([base, int(r), 1]).standard_normal((n - 1, system.n_x))
-                  for r in runs])
-    x = rk4(system, x0, t, sigma_w=spec.sigma, noise=w, device=device)
-    del w
-    yc = system.h(x)
+    x0 = lhs(int(n_total), system.box, system.n_x, base)[runs]
+    w = np.stack([np.random.default_rng([base, int(r), 1]).standard_normal((n - 1, system.n_x)) for r in runs])
     v = np.stack([np.random.default_rng([base, int(r), 2]).standard_normal((n, system.n_y)) for r in runs])
-    y = yc + spec.sigma * v
-    for b, (_, row) in enumerate(rows.iterrows()):
-        fl = fault_of(row, spec, seed=base + 3 + int(row["run"]))
-        if fl:
-            y[b] = apply(t, y[b], fl)[0]
+    faults = [fault_of(row, spec, seed=base + 3 + int(row["run"])) for _, row in rows.iterrows()]
+    r = simulate_batch(system, x0, t, spec.sigma, w, v, faults, device=device)
+    y, x = r["y"], r["x"]
     return t, y, x
 
 

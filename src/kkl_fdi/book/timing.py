@@ -94,7 +94,7 @@ def detector_speed(obs, n_online: int = 2000, n_record: int = PAPER_N_SAMPLES, r
     from ..fdi import Detector
     from ..scenario import simulate_case
     dt = obs.meta.get("dt", PAPER_DT)
-    sim = simulate_case(obs.system, obs.design, [], sigma=0.02, seed=0, t_end=dt * (n_record - 1), dt=dt)
+    sim = simulate_case(obs.system, [], sigma=0.02, seed=0, t_end=dt * (n_record - 1), dt=dt)
     det = Detector(obs, np.ones(obs.system.n_y), 10.0)
     t_off = _best(lambda: det.run(sim["t"], sim["y"]), repeat)
 
@@ -112,7 +112,7 @@ def ukf_speed(system, n_samples: int = 400, batch: int = 100, sigma: float = 0.0
     ``batch`` records in lock-step (as the benchmark runs it)."""
     from ..scenario import simulate_case
     from ..ukf import ukf
-    sims = [simulate_case(system, None, [], sigma=sigma, seed=k, t_end=dt * (n_samples - 1), dt=dt)
+    sims = [simulate_case(system, [], sigma=sigma, seed=k, t_end=dt * (n_samples - 1), dt=dt)
             for k in range(2)]
     t = sims[0]["t"]
     one = _best(lambda: ukf(system, t, sims[0]["y"], sigma_w=sigma, sigma_v=sigma), 2) / t.size
