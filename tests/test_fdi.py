@@ -166,8 +166,10 @@ def test_cli_round_trip(model, tmp_path, capsys):
     a, b = np.loadtxt(out, delimiter=",", skiprows=1), np.loadtxt(out2, delimiter=",", skiprows=1)
     assert np.array_equal(a[:, 11:], b[:, 11:])                                  # the decisions, exactly
     np.testing.assert_allclose(a[:, :11], b[:, :11], rtol=0, atol=1e-6)          # residuals, to float32 rounding
+    capsys.readouterr()
     assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=5,magnitude=2", "-o", str(out_in),
                  "--model", str(path), "--t-end", "8"]) == 0
+    assert json.loads(capsys.readouterr().out)["description"] == "bias of 2 on sensor 2 from 5 s"
     for bad in ("0", "1", "-5"):
         assert main(["detect", str(out_in), "-o", str(tmp_path / "o3.csv"), "--model", str(path), "--block", bad]) == 2
         assert "--block" in capsys.readouterr().err and not (tmp_path / "o3.csv").exists()

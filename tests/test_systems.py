@@ -101,3 +101,15 @@ def test_variants_for_a_system_and_chain_kind():
     assert chain_kind(None) == "phase"
     assert chain_kind({"notebooks": {"01_model": {"form": "random", "n_nodes": 6}}}) == "phase"
     assert chain_kind({"notebooks": {"01_model": {"system_config": {"system": "rossler"}}}}) == "general"
+
+
+def test_describe_names_every_kind_with_its_parameters():
+    """faults.describe: one phrase per fault, for titles, legends and the command line."""
+    from kkl_fdi.faults import FIG2_CASES, KINDS, Fault, describe
+    assert describe([]) == "no fault"
+    assert describe([Fault("bias", 2, onset=5.0, magnitude=0.5)]) == "bias of 0.5 on sensor 2 from 5 s"
+    assert describe(FIG2_CASES["b"]["faults"]).count(";") == 1
+    for k in KINDS:
+        text = Fault(k, 3, onset=2.5, magnitude=1.0 if k == "stuck" else 0.2).describe()
+        assert "sensor 3" in text and "from 2.5 s" in text, text
+    assert "×1.2" in Fault("gain", 1, magnitude=0.2).describe()

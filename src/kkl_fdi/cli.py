@@ -395,7 +395,7 @@ def _parse_fault(text: str) -> dict:
 
 
 def cmd_simulate(a) -> int:
-    from .faults import FIG2_CASES, make_faults
+    from .faults import FIG2_CASES, describe, make_faults
     from .scenario import simulate_case
     if (a.case is None) == (not a.fault):
         raise CLIError("simulate: give either --case or at least one --fault")
@@ -427,7 +427,7 @@ def cmd_simulate(a) -> int:
         info = sys.stderr
     else:
         _atomic_csv(a.output, header, rows, "%.12g")
-    print(json.dumps({"output": str(a.output), "samples": int(sim["t"].size),
+    print(json.dumps({"output": str(a.output), "samples": int(sim["t"].size), "description": describe(faults),
                       "faults": [f.to_dict() for f in faults]}), file=info)
     return 0
 

@@ -120,6 +120,23 @@ class Fault:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def describe(self) -> str:
+        """This fault in words, for a page title, a legend or the command line, with every parameter
+        that shapes it, e.g. ``"bias of 0.5 on sensor 2 from 5 s"``."""
+        m, on, s = f"{self.magnitude:g}", f"from {self.onset:g} s", f"sensor {self.sensor}"
+        what = {
+            "failure": f"failure of {s}",
+            "stuck": f"{s} stuck at its last value",
+            "bias": f"bias of {m} on {s}",
+            "drift": f"drift of {m} per second on {s}",
+            "gain": f"gain change ×{1 + self.magnitude:g} on {s}",
+            "intermittent": f"intermittent offset of {m} ({self.frequency:g} Hz) on {s}",
+            "sigmoid": f"sigmoid of {m} (steepness {self.rate:g}/s) on {s}",
+            "noise": f"white noise growing to {m} (at {self.rate:g}/s, seed {self.seed}) on {s}",
+            "sinusoid": f"sinusoid growing to {m} ({self.frequency:g} Hz, at {self.rate:g}/s) on {s}",
+        }[self.kind]
+        return f"{what} {on}"
+
 
 def make_faults(spec) -> list[Fault]:
     """Faults from a list of dicts (or Fault objects)."""
@@ -144,6 +161,12 @@ def apply(t: np.ndarray, y_clean_plus_noise: np.ndarray, faults) -> tuple[np.nda
         zeta[..., i] += f.zeta(t, y0[..., i] if f.kind in VALUE_KINDS else None)
         phi[..., i] *= f.phi(t)
     return phi * (y0 + zeta), phi, zeta
+
+
+def describe(faults) -> str:
+    """Faults in words (:meth:`Fault.describe`), joined by "; "; ``"no fault"`` for none."""
+    faults = make_faults(faults)
+    return "; ".join(f.describe() for f in faults) if faults else "no fault"
 
 
 def onsets(faults) -> dict[int, float]:
