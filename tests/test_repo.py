@@ -75,3 +75,18 @@ def test_readme_layout_lists_every_module():
         if folder == pkg:  # subpackages too, except book/, which has a row of its own
             modules |= {p.name for p in folder.iterdir() if (p / "__init__.py").exists() and p.name != "book"}
         assert modules <= listed, (folder.name, sorted(modules - listed))
+
+
+def test_docstrings_name_equations_by_labels_the_book_defines():
+    """A module names the equation it implements by the book's label (book eq-…); every such label
+    is defined in the book, and the map of the paper's labels in problem.md lists it."""
+    defined = set()
+    for p in (ROOT / "book").glob("*.md"):
+        defined |= set(re.findall(r"\$\$ \((eq-[a-z0-9-]+)\)", p.read_text()))
+    used = set()
+    for f in (ROOT / "src" / "kkl_fdi").rglob("*.py"):
+        used |= set(re.findall(r"\b(eq-[a-z0-9-]+)", f.read_text()))
+    assert {"eq-system", "eq-observer", "eq-residual-i"} <= used, used      # the scan finds them
+    assert used <= defined, sorted(used - defined)
+    table = (ROOT / "book" / "problem.md").read_text().split("## The paper's labels and the book's", 1)[1]
+    assert defined <= set(re.findall(r"\{eq\}`(eq-[a-z0-9-]+)`", table)), sorted(defined)

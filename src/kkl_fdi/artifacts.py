@@ -194,7 +194,7 @@ def require(path: Path, kind: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- thresholds beside an observer
-#: The sections of an observer's thresholds, and the notebook that computes each (eqs. tau-i, empirical_threshold
+#: The sections of an observer's thresholds, and the notebook that computes each (book eqs. eq-tau and eq-rdelta
 #: and the long-horizon page's daily calibration).
 THRESHOLD_SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb",
             "daily": "notebooks/10_long_horizon.ipynb"}

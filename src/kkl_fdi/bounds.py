@@ -66,7 +66,8 @@ def prop1_bound(l_hi, l_theta, l_eta, eps, eps_star, v_bar):
 
 
 def tau(v_bar, l_hi, eps_star, l_eta, kappa, c, norm_B, l_h, psi, n_y, printed: bool = False):
-    """τ_i of eq. (taui); ``printed=True`` gives the paper's form, else the corrected one (ℓ_η kept)."""
+    """τ_i of book eq-tau (the paper's taui); ``printed=True`` gives the paper's form, else the corrected
+    one (ℓ_η kept)."""
     gain = 1.0 if printed else l_eta
     return float(v_bar + l_hi * (eps_star + gain * kappa / c * norm_B * (l_h * psi + np.sqrt(n_y) * v_bar)))
 
@@ -94,14 +95,16 @@ def approximation_errors(obs, ds) -> dict:
 
 # ----------------------------------------------------------------------------- r_Δ
 def differentiated(r: np.ndarray, dt: float) -> np.ndarray:
-    """r̃(t_k) = |r(t_k) − r(t_{k−1})|/δ along the time axis −2 (eq. inc_residual-i); r̃(t_0) = 0."""
+    """r̃(t_k) = |r(t_k) − r(t_{k−1})|/δ along the time axis −2 (book eq-diff-residual, the paper's
+    inc_residual-i); r̃(t_0) = 0."""
     d = np.abs(np.diff(r, axis=-2)) / dt
     pad = np.zeros_like(r[..., :1, :])
     return np.concatenate([pad, d], axis=-2)
 
 
 def r_delta(r: np.ndarray, t: np.ndarray, t_c: float) -> dict:
-    """r_Δ = max over k ≥ c, trajectories j and sensors i of r̃_i^j(t_k)  (boxed eq. empirical_threshold).
+    """r_Δ = max over k ≥ c, trajectories j and sensors i of r̃_i^j(t_k)  (book eq-rdelta, the paper's
+    boxed empirical_threshold).
 
     ``r`` is (p, T, n_y) fault-free residuals on the grid ``t``.
     """
@@ -137,11 +140,11 @@ def psi_estimate(x_noisy: np.ndarray, x_clean: np.ndarray, t: np.ndarray) -> dic
 
 
 def detection_constants(obs, test, test_noisy, lip: dict, v_bar: float, w_bar: float) -> dict:
-    """Every constant of eq. (taui) and τ_i per sensor, corrected and as printed.
+    """Every constant of book eq-tau (the paper's taui) and τ_i per sensor, corrected and as printed.
 
     ``lip`` holds upper bounds: 'l_theta', 'l_eta' (T* as a whole, may be ∞) and 'l_yhat' (the map
     z ↦ ŷ = h(T*(z))). The corrected τ_i uses ℓ_{h_i}ℓ_η → ℓ_ŷ and ℓ_{h_i}ε̂* → ε̂*_{y,i}; the printed τ_i
-    uses ε̂* and no ℓ_η, exactly as eq. (taui).
+    uses ε̂* and no ℓ_η, exactly as the paper's taui (the second line of book eq-tau).
     """
     if test is None or test_noisy is None:
         raise ValueError("test: thresholds need the saved noise-free and noisy test sets "

@@ -1,8 +1,9 @@
 """Data generation (Sec. IV-B): Latin-hypercube initial conditions, batched RK4, the z-filter.
 
 A :class:`Dataset` holds trajectories x (P, T, n_x), the clean outputs h(x), the measured outputs
-y = h(x) + v, and the filter state z driven by y (eq. (observer_state)), on the grid t. The filter
-is started at z0 = (−A)^{-1}B y0 and its initial condition is forgotten after ``burn_in`` seconds:
+y = h(x) + v, and the filter state z driven by y (book eq-observer, the paper's observer_state), on the
+grid t. The filter is started at z0 = (−A)^{-1}B y0 and its initial condition is forgotten after
+``burn_in`` seconds:
 ‖exp(At)‖ ≤ κ(V)e^{−ct} (Lemma exp_ineq), so with c = 15 a burn-in of 1 s leaves e^{−15} ≈ 3·10⁻⁷
 of the initial error. Samples with t < burn_in are never used for training or for error statistics.
 

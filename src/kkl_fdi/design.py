@@ -1,4 +1,4 @@
-"""Observer design (A, B) of Sec. IV-B and the linear z-filter of eq. (observer_state).
+"""Observer design (A, B) of Sec. IV-B and the linear z-filter of book eq-observer (the paper's observer_state).
 
 A = Λ ⊗ I_{n_y}, B = Γ ⊗ I_{n_y}, with Λ diagonal (entries linearly spaced in ``lambda_range``)
 and Γ a column of ones, so that n_z = n_y·m with m = 2n_x + 1 filters per output. The state is
@@ -25,7 +25,8 @@ def variants_for(system) -> list:
 
 @dataclass(frozen=True)
 class ObserverDesign:
-    """The pair (A, B) and the quantities the bounds need (κ(V), c of eq. (min_evalue), ‖B‖)."""
+    """The pair (A, B) and the quantities the bounds need (κ(V), c of book eq-min-evalue, the paper's
+    min_evalue, ‖B‖)."""
 
     n_x: int
     n_y: int

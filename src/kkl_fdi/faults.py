@@ -1,4 +1,4 @@
-"""Sensor fault signals of eq. (system_output): y = φ(t) ⊙ [h(x) + v + ζ(t)].
+"""Sensor fault signals of book eq-system (the paper's system_output): y = φ(t) ⊙ [h(x) + v + ζ(t)].
 
 A :class:`Fault` is one signal on one sensor (numbered from 1, as in the paper). Faults compose: a list
 of them gives φ(t) ∈ {0,1}^{n_y} (complete failures) and ζ(t) (degradations, summed per sensor).

@@ -2,8 +2,9 @@
 ideal CUSUM delay that each residual allows for each fault of the benchmark.
 
 For a fault ζ on sensor i, the *signature* of a residual generator is the response of its signed
-residual vector e = y − ŷ (the KKL observers of eq. (observer)) or ν = y − ŷ⁻ (the UKF's innovation)
-to that fault on a noise-free record, minus the response on the same record without it:
+residual vector e = y − ŷ (the KKL observers of book eq-observer, the paper's observer) or ν = y − ŷ⁻
+(the UKF's innovation) to that fault on a noise-free record, minus the response on the same record
+without it:
 Υ(t) = e(y + ζ) − e(y). Its value on sensor i long after a unit step is the steady-state gain g_i,
 the share of a bias that stays in the residual; its peak is the share that shows for a moment.
 

@@ -1,7 +1,7 @@
 """Long fault-free operation: thresholds for a stated number of false alarms per day, and the
 observer after hours of phase drift.
 
-The thresholds of Sec. III-B/C (τ_i of eq. (taui), r_Δ of eq. (empirical_threshold)) and their
+The thresholds of Sec. III-B/C (τ_i of book eq-tau, r_Δ of book eq-rdelta (the paper's empirical_threshold)) and their
 empirical versions are calibrated on 30-s runs: a false-alarm rate of a few percent per 30-s run is
 dozens of alarms per day. This module simulates fault-free operation as long records (hours each, the
 phases drifting as they do), runs the detector over them block by block (:meth:`kkl_fdi.fdi.Detector.process`,

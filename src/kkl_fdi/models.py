@@ -1,4 +1,5 @@
-"""The learned maps T_θ: x → z and T*_η: z → x of the NN-KKL observer (eq. (observer_estimate)).
+"""The learned maps T_θ: x → z and T*_η: z → x of the NN-KKL observer (book eq-observer, the
+paper's observer_estimate).
 
 Two variants share one interface (``forward`` maps physical units to physical units, so Lipschitz
 constants and the PDE residual are those of the maps the observer uses):

@@ -1,4 +1,4 @@
-"""The NN-KKL observer of eq. (observer): ż = Az + By, x̂ = T*_η(ẑ), ŷ = h(x̂).
+"""The NN-KKL observer of book eq-observer (the paper's observer): ż = Az + By, x̂ = T*_η(ẑ), ŷ = h(x̂).
 
 :class:`KKLObserver` runs on a whole record (vectorised: the filter by ``scipy.signal.lfilter``,
 T* on all samples at once) or step by step (:meth:`KKLObserver.online`); both use the same exact

@@ -18,7 +18,7 @@ IC_SEED_OFFSET = 10_000
 
 
 def simulate_batch(system, x0, t: np.ndarray, sigma: float, w=None, v=None, faults=None, device=None) -> dict:
-    """Simulate ẋ = f(x) + w and y = φ ⊙ (h(x) + v + ζ) (book eq. {eq}`eq-system`) for a batch of records.
+    """Simulate ẋ = f(x) + w and y = φ ⊙ (h(x) + v + ζ) (book eq-system) for a batch of records.
 
     ``x0`` (B, n_x) initial conditions on the grid ``t``; ``w`` (B, T − 1, n_x) and ``v`` (B, T, n_y) are
     standard-normal draws, scaled here by ``sigma`` (None: no process or no measurement noise); ``w``

@@ -1,9 +1,9 @@
-"""Batched fixed-step RK4 for ẋ = f(x) + w (paper eq. (system_state), Sec. IV-B).
+"""Batched fixed-step RK4 for ẋ = f(x) + w (book eq-system (the paper's system_state), Sec. IV-B).
 
 All trajectories are integrated at once as one batch (float64): numpy arrays on the CPU, a torch
 tensor on a CUDA device when one is present. Process noise ``w`` is a zero-order-hold signal: w(t) = w_k on
 [t_k, t_{k+1}), w_k ~ N(0, σ_w² I) — so σ_w is the standard deviation of the signal w(t) itself,
-entering ẋ additively as in eq. (system_state).
+entering ẋ additively as in book eq-system.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def time_grid(t_end: float = PAPER_T_END, n_samples: int = PAPER_N_SAMPLES, t_st
 
 def rk4_step(f, x, dt: float, w=None):
     """One classical RK4 step of ẋ = f(x) + w over ``dt``, with w held constant over the step (book
-    eq. {eq}`eq-system`, the paper's system_state); ``w=None`` is the noise-free step. The one RK4 step
+    eq. book eq-system, the paper's system_state); ``w=None`` is the noise-free step. The one RK4 step
     of the package: :func:`rk4` and the UKF's prediction (:mod:`kkl_fdi.ukf`) both take it. Works on
     numpy arrays and torch tensors alike."""
     if w is None:

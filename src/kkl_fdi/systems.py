@@ -1,4 +1,4 @@
-"""Dynamical systems ẋ = f(x), y = h(x) (paper eq. (system), noise and faults excluded).
+"""Dynamical systems ẋ = f(x), y = h(x) (book eq-system (the paper's system), noise and faults excluded).
 
 A system is a small object with the vector field ``f`` (batched torch), the output map ``h``
 (a selection of measured coordinates), a box of initial conditions and a JSON-able ``config``.
@@ -8,7 +8,7 @@ The Kuramoto network of Sec. IV-A comes in three forms:
 
 * ``"authors"`` (default): the system the authors' public code simulates,
   θ̇_i = ω_i + (K/N) Σ_j A_ji sin(θ_j − θ_i), with their K = 3, ω and A;
-* ``"printed"``: the equation printed in the paper, eq. (kuramoto),
+* ``"printed"``: the equation printed in the paper, the paper's eq. kuramoto (notebook 01),
   θ̇_i = ω_i + Σ_j a_ij sin(θ_i − θ_j), with the same ω and a_ij = A_ij;
 * ``"random"``: a seeded random network in the authors' convention, of any size.
 """

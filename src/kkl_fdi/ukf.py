@@ -6,7 +6,7 @@ or a CUDA device. The filter below is the standard additive-noise UKF (Julier & 
 points of van der Merwe with α = 1, β = 2, κ = 0, so every weight is ≥ 0 and the covariance update
 stays positive semi-definite), vectorised over a batch of records with torch in float64.
 
-Model (the same one that generated the data, eq. (system) of the paper with the noise model of
+Model (the same one that generated the data, book eq-system (the paper's system) with the noise model of
 :func:`kkl_fdi.simulate.rk4`): x_{k+1} = RK4_δ(x_k) + δ·w_k with w_k ~ N(0, σ_w² I) held over the step,
 y_k = h(x_k) + v_k with v_k ~ N(0, σ_v² I). So Q = (σ_w δ)² I and R = σ_v² I.
 

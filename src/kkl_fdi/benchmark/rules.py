@@ -3,7 +3,7 @@
 **Residual sources** (each (runs, T, n_y)):
 
 * ``r_<variant>``, ``dr_<variant>`` — the paper's r_i = |y_i − ŷ_i| and r̃_i = |Δr_i|/δ
-  (book eqs. {eq}`eq-residual-i` and {eq}`eq-diff-residual`; the paper's residual-i and inc_residual-i)
+  (book eqs. eq-residual-i and eq-diff-residual; the paper's residual-i and inc_residual-i)
   from a trained KKL observer (``paper`` or ``geometry``);
 * ``nu_ukf`` — |ν_i|, the innovation of an unscented Kalman filter that knows the true model
   (:mod:`kkl_fdi.ukf`);

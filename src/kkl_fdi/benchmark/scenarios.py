@@ -1,7 +1,7 @@
 """The benchmark's records: the scenario grid, its seeds and chunks, and the simulation of a set of records.
 
 A record is a held-out initial condition, process and measurement noise of standard deviation σ, and at
-most one sensor fault (book eq. {eq}`eq-system`, the paper's system_output) whose onset is drawn after
+most one sensor fault (book eq-system, the paper's system_output) whose onset is drawn after
 the observer's transient. Every method sees exactly the same records, and a record is the same whichever
 batch or job simulates it. The scenario classes of the summaries (abrupt, smooth and growing, the
 field's kinds) are defined here too.
