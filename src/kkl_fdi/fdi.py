@@ -1,8 +1,9 @@
 """Fault detection and isolation (Sec. III-B/C): residuals, decisions, results.
 
 r_i(t) = |y_i(t) − ŷ_i(t)| (book eq-residual-i, the paper's residual-i) and
-r̃_i(t_k) = |r_i(t_k) − r_i(t_{k−1})|/δ (book eq-diff-residual, the paper's inc_residual-i). A fault is *detected* at the first t ≥ t_start with r_i > τ_i for some i;
-sensor i is *isolated* at the first t ≥ t_start with r̃_i > r_Δ.
+r̃_i(t_k) = |r_i(t_k) − r_i(t_{k−1})|/δ (book eq-diff-residual, the paper's inc_residual-i). A fault
+is *detected* at the first t ≥ t_start with r_i > τ_i for some i; sensor i is *isolated* at the first
+t ≥ t_start with r̃_i > r_Δ.
 
 **CUSUM on r_i** (``Detector(..., cusum=...)``, the benchmark's ``geometry-cusum-r``): the one-sided
 CUSUM g_i(t_k) = max(0, g_i(t_{k−1}) + (r_i(t_k) − μ_i)/s_i − ν) from t_start on (Page 1954), with μ_i and
