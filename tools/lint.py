@@ -1,6 +1,6 @@
 """The repository's static checks, as CI runs them (``make lint``):
 
-* ruff (configured in pyproject.toml) over src/, tests/, tools/, workflow/, benchmarks/ and the
+* ruff (configured in pyproject.toml) over src/, tests/, tools/, workflow/, perf/ and the
   notebooks' code;
 * nbstripout --verify: every committed notebook is stripped (no outputs, no execution counts).
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-PATHS = ["src", "tests", "tools", "workflow", "benchmarks", "notebooks"]
+PATHS = ["src", "tests", "tools", "workflow", "perf", "notebooks"]
 
 
 def main() -> int:

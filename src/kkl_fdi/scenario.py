@@ -1,7 +1,7 @@
 """Noisy records with sensor faults: the one simulator of such records, batched
 (:func:`simulate_batch`), and one record drawn from a seed (:func:`simulate_case`), the input of the
 FDI pages, the CLI and the tests. The FDI benchmark's record sets
-(:func:`kkl_fdi.benchmark.scenarios.simulate_records`) call :func:`simulate_batch` with seeds of their
+(:func:`kkl_fdi.benchmark.grid.simulate_records`) call :func:`simulate_batch` with seeds of their
 own."""
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """A quantitative FDI benchmark: every method sees exactly the same records, is calibrated the same
 way and is scored by the same metrics.
 
-* :mod:`~kkl_fdi.benchmark.scenarios` — the records: the scenario grid, seeds, chunks, the simulation
+* :mod:`~kkl_fdi.benchmark.grid` — the records: the scenario grid, seeds, chunks, the simulation
   of a set of records, the scenario classes;
 * :mod:`~kkl_fdi.benchmark.rules` — residual sources (KKL observers, the UKF, the bank) and decision
   rules (threshold, CUSUM), their calibration, and the decisions of one method on a set of records;
@@ -11,6 +11,23 @@ way and is scored by the same metrics.
 The names below are those modules' public names, so ``from kkl_fdi import benchmark as bm`` reaches
 all of them.
 """
+from .grid import (  # noqa: F401
+    ABRUPT,
+    DEFAULT_MAGNITUDES,
+    FIELD,
+    FIELD_KINDS,
+    SEED_OFFSET,
+    SMOOTH,
+    BenchmarkSpec,
+    calibration_rows,
+    chunk_rows,
+    fault_class,
+    fault_of,
+    record_seed_base,
+    scenarios,
+    simulate_records,
+    spec_from_dict,
+)
 from .report import (  # noqa: F401
     GOALS,
     best_method,
@@ -48,21 +65,4 @@ from .runs import (  # noqa: F401
     save_calibration,
     save_part,
     save_results,
-)
-from .scenarios import (  # noqa: F401
-    ABRUPT,
-    DEFAULT_MAGNITUDES,
-    FIELD,
-    FIELD_KINDS,
-    SEED_OFFSET,
-    SMOOTH,
-    BenchmarkSpec,
-    calibration_rows,
-    chunk_rows,
-    fault_class,
-    fault_of,
-    record_seed_base,
-    scenarios,
-    simulate_records,
-    spec_from_dict,
 )

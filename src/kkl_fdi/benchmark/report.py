@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .scenarios import ABRUPT, FIELD, SMOOTH, fault_class
+from .grid import ABRUPT, FIELD, SMOOTH, fault_class
 
 
 def confusion_matrix(true_sensor, isolated, n_y: int) -> pd.DataFrame:

@@ -31,7 +31,7 @@ import pandas as pd
 from ..bounds import differentiated
 
 if TYPE_CHECKING:
-    from .scenarios import BenchmarkSpec
+    from .grid import BenchmarkSpec
 
 
 #: method → (detection source, isolation source, rule)

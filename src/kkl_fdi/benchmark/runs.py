@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 
 from ..utils import default_device
+from .grid import BenchmarkSpec, calibration_rows, chunk_rows, scenarios, simulate_records, spec_from_dict
 from .rules import calibrate, check_models, evaluate_method, sources, statistic
-from .scenarios import BenchmarkSpec, calibration_rows, chunk_rows, scenarios, simulate_records, spec_from_dict
 
 
 def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=None) -> dict:

@@ -6,7 +6,7 @@ to simulate, learn an observer or detect faults.
 * :mod:`~kkl_fdi.book.ledger` — the claims ledger: the paper's claims and their measured verdicts;
 * :mod:`~kkl_fdi.book.pages` — page helpers: ``glue``, the cell tags of the two kinds of system,
   the build's job records;
-* :mod:`~kkl_fdi.book.timing` — the timings of the performance page and ``benchmarks/``;
+* :mod:`~kkl_fdi.book.timing` — the timings of the performance page and ``perf/``;
 * :mod:`~kkl_fdi.book.plotting` — the house plotting style and the paper's figures.
 
 This file imports nothing, so that importing one of them costs only that module.

@@ -1,4 +1,4 @@
-"""Speed measurements for the spine (run by ``benchmarks/bench_spine.py`` and the performance page).
+"""Speed measurements for the spine (run by ``perf/spine.py`` and the performance page).
 
 Each function returns seconds measured in the same process, so ratios compare like with like.
 """

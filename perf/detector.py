@@ -7,7 +7,7 @@
 * the same through the command line on a CSV file of ``--csv-minutes`` (parsing included);
 * the online detector, one sample at a time: seconds per sample and the margin over real time.
 
-    python benchmarks/bench_detector.py [--hours 24] [--csv-minutes 10] [--model DIR]
+    python perf/detector.py [--hours 24] [--csv-minutes 10] [--model DIR]
 
 Goals (issue "a detector you can leave running"): ≥ 2·10⁵ samples/s for the detection itself at any
 length, ≤ 1 GB of resident memory for a 24-hour record, ≥ 100× real time online.

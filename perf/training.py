@@ -6,7 +6,7 @@
   and in bfloat16, and their errors on the noisy test set, so the precision's effect can be read against
   the seed-to-seed spread. A whole training takes minutes per run on a CPU.
 
-    python benchmarks/bench_training.py [--artifacts DIR] [--variant geometry] [--full] [--epochs 40]
+    python perf/training.py [--artifacts DIR] [--variant geometry] [--full] [--epochs 40]
 
 Needs the setup and datasets of a built book (``make book``), or of ``--artifacts DIR``.
 """

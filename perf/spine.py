@@ -4,7 +4,7 @@
 * one PDE-loss training step at batch 256, JVP vs the full batch Jacobian, goal ≥ 100×;
 * seconds per training epoch at paper scale are read from the trained observers (notebook 03).
 
-    python benchmarks/bench_spine.py [--n-ivp 20]
+    python perf/spine.py [--n-ivp 20]
 """
 import argparse
 import json
