@@ -7,7 +7,7 @@ from kkl_fdi import KKLObserver, ObserverDesign, artifacts, kuramoto
 from kkl_fdi.cli import main
 from kkl_fdi.data import generate
 from kkl_fdi.faults import FIG2_CASES, Fault, apply, make_faults
-from kkl_fdi.fdi import Detector, score_case
+from kkl_fdi.fdi import Detector, frozen_mask, score_case
 from kkl_fdi.scenario import simulate_case
 from kkl_fdi.training import train
 
@@ -366,6 +366,7 @@ def test_cli_stream_interrupted_prints_what_it_saw(model, tmp_path, capsys):
     assert p.returncode == 130, err
     last = json.loads(out.splitlines()[-1])
     assert last["event"] == "summary" and last["stopped"] == "interrupted" and last["samples"] == 300
+    assert last["method"] == "paper" and "thresholds" in last            # named as at the end of the input
 
 
 def test_cli_simulate_into_a_pipe_to_detect(model, tmp_path):
@@ -568,3 +569,59 @@ def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, caps
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1, err
         assert not out.exists()
+
+
+def test_frozen_mask_counts_exact_repeats_across_blocks():
+    y = np.array([[0.1, 1.0], [0.2, 1.0], [0.2, 1.0], [0.2, 1.0], [0.3, np.nan], [0.3, np.nan]])
+    m, run = frozen_mask(y, 3)
+    assert m[:, 0].tolist() == [False, False, False, True, False, False]     # the third 0.2 in a row
+    assert m[:, 1].tolist() == [False, False, True, True, False, False]      # NaN equals nothing
+    m1, r1 = frozen_mask(y[:2], 3)
+    m2, r2 = frozen_mask(y[2:], 3, last=y[1], run=r1)                          # a stream goes on
+    assert np.array_equal(np.concatenate([m1, m2]), m) and np.array_equal(r2, run)
+
+
+def test_a_frozen_sensor_is_detected_and_isolated_in_every_form(model):
+    """Detector(frozen=N): a stuck reading (exactly repeated), which the thresholds may miss, is a fault of
+    its sensor at the N-th repeat, in a whole record, in blocks and online alike; off by default."""
+    path, obs = model
+    sim = simulate_case(obs.system, [], sigma=0.02, seed=3, t_end=8.0, dt=obs.meta["dt"])
+    t, y = sim["t"], sim["y"].copy()
+    k0 = int(np.searchsorted(t, 5.0))
+    y[k0:, 2] = y[k0 - 1, 2]                   # sensor 3 stuck at its last reading from 5 s
+    assert Detector.from_thresholds(obs, path).run(t, y).summary()["frozen"] == {}
+    det = Detector.from_thresholds(obs, path)
+    det.frozen = 50
+    res = det.run(t, y)
+    assert res.frozen_times == {3: pytest.approx(t[k0 + 48])}                # readings k0 − 1 … k0 + 48: 50
+    assert res.isolation_times[3] <= t[k0 + 48] and res.detection_time <= t[k0 + 48]
+    blocks = [(t[i:i + 97], y[i:i + 97]) for i in range(0, t.size, 97)]
+    state = det.state()
+    parts = list(det.run_chunks(blocks, state))
+    assert np.array_equal(np.concatenate([p.frozen for p in parts]), res.frozen)
+    assert state.summary() == res.summary()
+    on = det.online(obs.meta["dt"])
+    steps = [on.step(tk, yk) for tk, yk in zip(t, y)]
+    assert np.array_equal(np.stack([s.frozen for s in steps]), res.frozen)
+    assert on.summary() == res.summary()
+    with pytest.raises(ValueError, match="^frozen:"):
+        Detector(obs, 1.0, 1.0, frozen=1)
+
+
+def test_cli_flags_a_stuck_sensor_by_default(model, tmp_path, capsys):
+    """The silent miss of a stuck sensor: kkl-fdi detect flags it as frozen by default; --frozen 0 turns the
+    check off, and a bad --frozen is refused before the model is read."""
+    path, obs = model
+    src, out = tmp_path / "stuck.csv", tmp_path / "o.csv"
+    assert main(["simulate", "--fault", "kind=stuck,sensor=3,onset=4", "-o", str(src), "--model", str(path),
+                 "--t-end", "8"]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--method", "paper"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert "3" in got["frozen"] and 4.0 < got["frozen"]["3"] < 4.0 + 100 * obs.meta["dt"]
+    assert got["isolated"]["3"] <= got["frozen"]["3"] and got["detected_at"] is not None
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--frozen", "0"]) == 0
+    assert json.loads(capsys.readouterr().out)["frozen"] == {}
+    for bad in ("1", "-3"):
+        assert main(["detect", str(src), "-o", str(out), "--model", str(tmp_path / "none"), "--frozen", bad]) == 2
+        assert "--frozen" in capsys.readouterr().err

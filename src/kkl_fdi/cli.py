@@ -10,10 +10,11 @@
 Input CSV: header ``t,y1,…,y{n_y}``, one row per sample, t strictly increasing with the spacing the
 model was trained for. A file of any length is read and decided in blocks (memory stays bounded).
 An empty field or ``nan`` is a missing reading (held, counted); ``inf`` or a reading beyond
-``kkl_fdi.observer.INVALID_ABS`` is an invalid reading, a fault of its sensor. Output CSV: ``t,
+``kkl_fdi.observer.INVALID_ABS`` is an invalid reading, a fault of its sensor; so is a frozen reading,
+repeated exactly ``--frozen`` times in a row (a stuck sensor). Output CSV: ``t,
 r1..r{n_y}, dr1..dr{n_y}, detected, isolated1..isolated{n_y}, missing1.., invalid1..``. ``detect``
-prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}, "invalid": {…}, "method": …,
-"thresholds": …, "threshold_values": {…}, …}``;
+prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}, "invalid": {…},
+"frozen": {…}, "method": …, "thresholds": …, "threshold_values": {…}, …}``;
 with ``-`` it prints one JSON line per alarm as it happens, and the summary at the end of the input
 (or when interrupted). Errors are one line on stderr and exit status 2; nothing is written to OUTPUT
 on error.
@@ -30,6 +31,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+#: ``detect --frozen``: readings repeated exactly this many times in a row freeze a sensor (0.75 s at the
+#: paper's sample spacing; noise at the paper's σ makes even two equal readings in a row all but impossible).
+FROZEN_DEFAULT = 100
 
 
 class CLIError(Exception):
@@ -246,7 +251,10 @@ def _blocks(reader: LineReader, fh, size: int = 20000):
 def cmd_detect(a) -> int:
     if a.block < 2:      # 0 or less would read the whole file at once, 1 could not give a first spacing
         raise CLIError(f"--block: must be at least 2 samples, got {a.block}")
+    if a.frozen < 0 or a.frozen == 1:
+        raise CLIError(f"--frozen: need a number of readings ≥ 2, or 0 for off, got {a.frozen}")
     obs, det = _detector(a)
+    det.frozen = a.frozen or None
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
     if a.output is None:
@@ -340,33 +348,37 @@ def _detect_stream(a, obs, det) -> int:
                 for i in np.flatnonzero(st.invalid):
                     if on.invalid_times.get(int(i) + 1) == t:
                         emit({"event": "invalid", "t": t, "sensor": int(i) + 1})
+            for i in np.flatnonzero(st.frozen):
+                if on.frozen_times.get(int(i) + 1) == t:
+                    emit({"event": "frozen", "t": t, "sensor": int(i) + 1})
             if st.detected and not was_det:
                 over = st.g > det.cusum["h"] if det.cusum is not None else st.r > det.tau
                 emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(
-                    over | (st.invalid if st.invalid is not None else False))]})
+                    over | st.frozen | (st.invalid if st.invalid is not None else False))]})
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
         emit({"event": "summary", **(on.summary() if on else {"samples": 0}), **_named(det)})
         return 0
     except KeyboardInterrupt:
-        _final(emit, on, "interrupted")
+        _final(emit, on, "interrupted", det)
         return 130
     except _Stopped as e:
-        _final(emit, on, str(e))
+        _final(emit, on, str(e), det)
         return 143
     except BrokenPipeError:
         try:
             sys.stdout = open(os.devnull, "w")   # the reader went away: the summary goes to standard error
         finally:
-            print(json.dumps({"event": "summary", "stopped": "output closed", **(on.summary() if on else {})}),
-                  file=sys.stderr)
+            print(json.dumps({"event": "summary", "stopped": "output closed", **(on.summary() if on else {}),
+                              **_named(det)}), file=sys.stderr)
         return 0
 
 
-def _final(emit, on, why):
+def _final(emit, on, why, det):
+    """The summary of a stream that stopped early, naming the detector like the end-of-input summary."""
     try:
-        emit({"event": "summary", "stopped": why, **(on.summary() if on else {"samples": 0})})
+        emit({"event": "summary", "stopped": why, **(on.summary() if on else {"samples": 0}), **_named(det)})
     except BrokenPipeError:
         pass
 
@@ -463,6 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tau_empirical [default], tau_printed, tau)")
     d.add_argument("--isolation", help="use the 30-s calibration, with this r_Δ key (r_delta [default], "
                    "r_delta_paper, …)")
+    d.add_argument("--frozen", type=int, default=FROZEN_DEFAULT, help="a sensor whose reading repeats exactly this "
+                   f"many times in a row is frozen: a fault of that sensor (default {FROZEN_DEFAULT}; 0: off; "
+                   "sensors quantised more coarsely than their noise need more)")
     d.set_defaults(fn=cmd_detect)
     s = sub.add_parser("simulate", help="write an input CSV for a Fig. 2 case or a fault specification")
     s.add_argument("--case", help="a Fig. 2 case: a, b, c, d or e")

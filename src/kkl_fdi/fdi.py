@@ -19,6 +19,14 @@ Bad readings (:func:`kkl_fdi.observer.screen`) never reach the filter: each is r
 valid reading of its sensor. A *missing* reading (NaN, an empty field) is counted and held, not an
 alarm. An *invalid* one (±inf, or beyond :data:`kkl_fdi.observer.INVALID_ABS`) is a fault of that
 sensor: detected and isolated at once, at that time, whatever the thresholds.
+
+A *frozen* sensor (``Detector(..., frozen=N)``): a reading equal to the sensor's previous N − 1
+readings, exactly. Noise of any size makes that all but impossible for a live sensor, and a stuck
+one (the "fixed value" fault of the field's benchmarks, :mod:`kkl_fdi.faults`) does it at once, while
+its residual may stay under every threshold: so it is a fault of that sensor, detected and isolated
+at the N-th repeated reading, like an invalid one. Off by default (the book's numbers); on in
+``kkl-fdi detect``. Sensors quantised more coarsely than their noise repeat readings by themselves:
+give them a larger N, or 0.
 """
 from __future__ import annotations
 
@@ -59,12 +67,15 @@ class FDIResult:
     invalid_times: dict = field(default_factory=dict)
     x_hat: np.ndarray | None = None        # (T, n_x): the state estimate behind ŷ
     g: np.ndarray | None = None            # (T, n_y): the CUSUM statistics (CUSUM detectors only)
+    frozen: np.ndarray | None = None       # (T, n_y) bool: frozen readings, flagged (Detector(frozen=N))
+    frozen_times: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
         return {"detected_at": self.detection_time,
                 "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
                 "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
+                "frozen": {str(k): v for k, v in sorted(self.frozen_times.items())},
                 "samples_with_missing_readings": n_missing, "samples": int(np.asarray(self.t).size)}
 
 
@@ -86,6 +97,22 @@ def check_cusum(cusum: dict, n_y: int) -> dict:
     return out
 
 
+def frozen_mask(y, n: int, last=None, run=None):
+    """(frozen (T, n_y) bool, run (n_y,)) for readings y (T, n_y): a reading is frozen when it equals the
+    sensor's previous ``n − 1`` readings exactly. ``last`` (n_y,) is the reading just before this block
+    and ``run`` (n_y,) the number of equal consecutive readings up to it (a stream goes on from them);
+    ``run`` at the end of the block is returned for the next one. NaN never equals anything."""
+    y = np.asarray(y, dtype=np.float64)
+    prev = np.concatenate([np.full((1, y.shape[1]), np.nan) if last is None else
+                           np.asarray(last, dtype=np.float64)[None], y[:-1]])
+    eq = y == prev
+    c = np.cumsum(eq, axis=0)
+    since = c - np.maximum.accumulate(np.where(eq, 0, c), axis=0)      # equalities since the last change
+    carry = np.zeros(y.shape[1]) if run is None else np.asarray(run, dtype=np.float64)
+    runs = since + np.where(np.cumsum(~eq, axis=0) == 0, carry, 0)
+    return runs >= int(n) - 1, runs[-1].copy()
+
+
 def _first(t, mask):
     idx = np.flatnonzero(mask)
     return float(t[idx[0]]) if idx.size else None
@@ -94,9 +121,14 @@ def _first(t, mask):
 class Detector:
     """Residual evaluation for an observer with thresholds τ (per sensor) and r_Δ."""
 
-    def __init__(self, obs, tau, r_delta: float, t_start: float = 1.0, cusum: dict | None = None):
+    def __init__(self, obs, tau, r_delta: float, t_start: float = 1.0, cusum: dict | None = None,
+                 frozen: int | None = None):
         """``cusum`` ({'mu', 'sd', 'drift', 'h'}) makes it a CUSUM detector on r_i (τ and r_Δ are then unused
-        and may be ``inf``)."""
+        and may be ``inf``). ``frozen=N`` flags a sensor whose reading repeats exactly N times in a row
+        (see the module's docstring); None or 0: off."""
+        if frozen is not None and (int(frozen) != frozen or int(frozen) < 0 or int(frozen) == 1):
+            raise ValueError(f"frozen: need a whole number of readings ≥ 2 (or 0 for off), got {frozen}")
+        self.frozen = int(frozen) if frozen else None
         self.cusum = None if cusum is None else check_cusum(cusum, obs.system.n_y)
         tau = np.broadcast_to(np.asarray(tau, dtype=np.float64), (obs.system.n_y,)).copy()
         if np.any(~(tau > 0)):
@@ -133,7 +165,7 @@ class Detector:
         state = self.state()
         res = self.process(state, t, y)
         res.detection_time, res.isolation_times = state.detection_time, dict(state.isolation_times)
-        res.invalid_times = dict(state.invalid_times)
+        res.invalid_times, res.frozen_times = dict(state.invalid_times), dict(state.frozen_times)
         return res
 
     def state(self) -> StreamState:
@@ -168,6 +200,11 @@ class Detector:
         y_used, missing, invalid = screen(y, state.y_last)
         if y_used.shape[-1] != obs.system.n_y:
             raise ValueError(f"y: expected {obs.system.n_y} sensors, got {y_used.shape[-1]}")
+        frozen = np.zeros_like(invalid)
+        if self.frozen:
+            frozen, state.frozen_run = frozen_mask(y, self.frozen, state.y_raw_last, state.frozen_run)
+            state.y_raw_last = np.asarray(y, dtype=np.float64)[-1].copy()
+        flagged = invalid | frozen
         design = obs.design
         if state.z is None:
             if dt is None:
@@ -188,14 +225,14 @@ class Detector:
             k0 = int(np.argmax(live)) if live.any() else r.shape[0]     # t increases: live is a suffix
             g[k0:] = lindley((r[k0:] - c["mu"]) / c["sd"] - c["drift"], state.g if state.g is not None else 0.0)
             over = g > c["h"]
-            det = over.any(axis=-1) | invalid.any(axis=-1)
-            iso = over | invalid
+            det = over.any(axis=-1) | flagged.any(axis=-1)
+            iso = over | flagged
             state.g = g[-1].copy()
         else:
-            det = (live & np.any(r > self.tau, axis=-1)) | invalid.any(axis=-1)
-            iso = (live[:, None] & (dr > self.r_delta)) | invalid
+            det = (live & np.any(r > self.tau, axis=-1)) | flagged.any(axis=-1)
+            iso = (live[:, None] & (dr > self.r_delta)) | flagged
             if state.r_last is None:
-                iso[0] = invalid[0]
+                iso[0] = flagged[0]
         if state.detection_time is None and det.any():
             state.detection_time = float(t[np.argmax(det)])
         for i in range(r.shape[-1]):
@@ -203,13 +240,16 @@ class Detector:
                 state.isolation_times[i + 1] = float(t[np.argmax(iso[:, i])])
             if i + 1 not in state.invalid_times and invalid[:, i].any():
                 state.invalid_times[i + 1] = float(t[np.argmax(invalid[:, i])])
+            if i + 1 not in state.frozen_times and frozen[:, i].any():
+                state.frozen_times[i + 1] = float(t[np.argmax(frozen[:, i])])
         state.z, state.y_last, state.r_last, state.t_last, state.dt = z[-1].copy(), y_used[-1].copy(), r[-1], t[-1], dt
         state.n_samples += t.size
         state.n_missing += int(missing.any(axis=-1).sum())
         return FDIResult(t, y_used, y_hat, r, dr, det, iso, self.tau, self.r_delta, self.t_start,
                          _first(t, det), {i + 1: _first(t, iso[:, i]) for i in range(r.shape[-1]) if iso[:, i].any()},
                          missing, invalid, {i + 1: _first(t, invalid[:, i]) for i in range(r.shape[-1])
-                                            if invalid[:, i].any()}, x_hat, g)
+                                            if invalid[:, i].any()}, x_hat, g, frozen,
+                         {i + 1: _first(t, frozen[:, i]) for i in range(r.shape[-1]) if frozen[:, i].any()})
 
     # ------------------------------------------------------------------ online
     def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:
@@ -229,14 +269,14 @@ class StreamState:
     detection_time: float | None = None
     isolation_times: dict = field(default_factory=dict)
     invalid_times: dict = field(default_factory=dict)
+    frozen_times: dict = field(default_factory=dict)
+    y_raw_last: np.ndarray | None = None     # the last reading as read (the frozen-reading check)
+    frozen_run: np.ndarray | None = None     # equal consecutive readings up to it, per sensor
     n_samples: int = 0
     n_missing: int = 0
 
     def summary(self) -> dict:
-        return {"detected_at": self.detection_time,
-                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
-                "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
-                "samples_with_missing_readings": self.n_missing, "samples": self.n_samples}
+        return _summary(self)
 
 
 @dataclass
@@ -248,6 +288,7 @@ class OnlineStep:
     missing: bool
     invalid: np.ndarray | None = None   # (n_y,) bool: the sensors whose reading was invalid
     g: np.ndarray | None = None         # (n_y,): the CUSUM statistics (CUSUM detectors)
+    frozen: np.ndarray | None = None    # (n_y,) bool: the sensors whose reading is frozen
 
 
 class OnlineDetector:
@@ -262,14 +303,27 @@ class OnlineDetector:
         self.detection_time = None
         self.isolation_times: dict[int, float] = {}
         self.invalid_times: dict[int, float] = {}
+        self.frozen_times: dict[int, float] = {}
+        self.y_raw_last = None
+        self.frozen_run = np.zeros(det.obs.system.n_y)
         self.n_samples = 0
         self.n_missing = 0
 
     def step(self, t_k: float, y_k) -> OnlineStep:
         n_before = self.obs.n_nan
+        y_raw = np.array(y_k, dtype=np.float64)
         _, y_hat = self.obs.step(y_k)
         y_used = self.obs.y_prev  # the sample as it entered the filter (held where missing or invalid)
         miss, inv = self.obs.last_flags
+        frozen = np.zeros(inv.shape, bool)
+        if self.det.frozen:
+            same = y_raw == self.y_raw_last if self.y_raw_last is not None else frozen
+            self.frozen_run = np.where(same, self.frozen_run + 1, 0)
+            frozen = self.frozen_run >= self.det.frozen - 1
+            self.y_raw_last = y_raw
+            for i in np.flatnonzero(frozen):
+                self.frozen_times.setdefault(int(i) + 1, float(t_k))
+        inv_only, inv = inv, inv | frozen
         missing = bool(self.obs.n_nan > n_before and miss.any())
         r = np.abs(y_used - y_hat)
         dr = np.zeros_like(r) if self.r_prev is None else np.abs(r - self.r_prev) / self.dt
@@ -288,18 +342,25 @@ class OnlineDetector:
             self.detection_time = float(t_k)
         for i in np.flatnonzero(isolated):
             self.isolation_times.setdefault(int(i) + 1, float(t_k))
-        for i in np.flatnonzero(inv):
+        for i in np.flatnonzero(inv_only):
             self.invalid_times.setdefault(int(i) + 1, float(t_k))
         self.r_prev = r
         self.n_samples += 1
         self.n_missing += int(missing)
-        return OnlineStep(r, dr, detected, isolated, missing, inv, self.g.copy() if c is not None else None)
+        return OnlineStep(r, dr, detected, isolated, missing, inv_only, self.g.copy() if c is not None else None,
+                          frozen)
 
     def summary(self) -> dict:
-        return {"detected_at": self.detection_time,
-                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
-                "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
-                "samples_with_missing_readings": self.n_missing, "samples": self.n_samples}
+        return _summary(self)
+
+
+def _summary(s) -> dict:
+    """The summary of a stream (a :class:`StreamState` or an :class:`OnlineDetector`)."""
+    return {"detected_at": s.detection_time,
+            "isolated": {str(k): v for k, v in sorted(s.isolation_times.items())},
+            "invalid": {str(k): v for k, v in sorted(s.invalid_times.items())},
+            "frozen": {str(k): v for k, v in sorted(s.frozen_times.items())},
+            "samples_with_missing_readings": s.n_missing, "samples": s.n_samples}
 
 
 def score_case(res: FDIResult, onsets: dict, window: float = 0.1) -> dict:
