@@ -75,14 +75,22 @@ class _Base(nn.Module):
 
 
 # ------------------------------------------------------------------------------------- paper
-class PaperT(_Base):
+class _Standardised(_Base):
+    """An MLP between standardised coordinates, with the statistics of x and z as buffers (the paper's
+    maps); ``to_z``: the net maps x to z (T_θ), else z to x (T*_η)."""
+
+    def __init__(self, n_x, n_y, n_z, measured, stats, hidden, layers, to_z: bool):
+        super().__init__(n_x, n_y, n_z, measured, hidden, layers)
+        self.net = mlp(n_x, n_z, hidden, layers) if to_z else mlp(n_z, n_x, hidden, layers)
+        for k in ("x_mean", "x_std", "z_mean", "z_std"):
+            _buf(self, k, stats[k])
+
+
+class PaperT(_Standardised):
     """T_θ(x) = σ_z · MLP((x − μ_x)/σ_x) + μ_z."""
 
     def __init__(self, n_x, n_y, n_z, measured, stats, hidden=250, layers=3):
-        super().__init__(n_x, n_y, n_z, measured, hidden, layers)
-        self.net = mlp(n_x, n_z, hidden, layers)
-        for k in ("x_mean", "x_std", "z_mean", "z_std"):
-            _buf(self, k, stats[k])
+        super().__init__(n_x, n_y, n_z, measured, stats, hidden, layers, to_z=True)
 
     def forward(self, x):
         return self.net((x - self.x_mean) / self.x_std) * self.z_std + self.z_mean
@@ -96,14 +104,11 @@ class PaperT(_Base):
         return (((self(x) - z) / self.z_std) ** 2).mean()
 
 
-class PaperTStar(_Base):
+class PaperTStar(_Standardised):
     """T*_η(z) = σ_x · MLP((z − μ_z)/σ_z) + μ_x (unwrapped angles)."""
 
     def __init__(self, n_x, n_y, n_z, measured, stats, hidden=250, layers=3):
-        super().__init__(n_x, n_y, n_z, measured, hidden, layers)
-        self.net = mlp(n_z, n_x, hidden, layers)
-        for k in ("x_mean", "x_std", "z_mean", "z_std"):
-            _buf(self, k, stats[k])
+        super().__init__(n_x, n_y, n_z, measured, stats, hidden, layers, to_z=False)
 
     def forward(self, z):
         # inputs may be float64 (inference): standardise in that precision, run the net in its own

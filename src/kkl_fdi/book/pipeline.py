@@ -109,6 +109,20 @@ def bank_settings(variant: str, params: dict) -> dict:
     return out
 
 
+def _saved_observer(d, want: dict, hidden: int | None = None):
+    """(the observer saved in ``d``, "") when it was trained with the settings and data ``want`` (and,
+    given ``hidden``, that width), else (None, why not)."""
+    if not (d / "config.json").exists():
+        return None, "no saved observer"
+    try:
+        obs = KKLObserver.load(d)
+    except ValueError as e:
+        return None, str(e)
+    if _same_training(obs.meta.get("training", {}), want) and (hidden is None or obs.Tstar.hidden == hidden):
+        return obs, ""
+    return None, "the saved observer was trained with other settings or data"
+
+
 def _same_training(saved: dict, want: dict) -> bool:
     from ..artifacts import diff_keys
     return not diff_keys(want, {k: saved.get(k, "<missing>") for k in want})
@@ -130,15 +144,9 @@ def obtain_observer(variant: str, root=None, progress: bool = False, **settings)
     train_ds = load_dataset("train", root)
     want = {**{k: settings[k] for k in TRAINING_KEYS}, "train_data": train_ds.config}
     d = observer_dir(variant, root)
-    why = "no saved observer"
-    if (d / "config.json").exists():
-        try:
-            obs = KKLObserver.load(d)
-            if _same_training(obs.meta.get("training", {}), want) and obs.Tstar.hidden == settings["hidden"]:
-                return obs, "loaded"
-            why = "the saved observer was trained with other settings or data"
-        except ValueError as e:
-            why = str(e)
+    obs, why = _saved_observer(d, want, hidden=settings["hidden"])
+    if obs is not None:
+        return obs, "loaded"
     if build_mode():
         raise RuntimeError(f"observer {variant!r} under {d}: {why}; in the book's workflow the training job "
                            "makes it (a notebook never trains there)")
@@ -188,16 +196,10 @@ def obtain_bank(variant: str, sensors=None, root=None, **settings) -> dict:
     out = {}
     for s in sensors:
         d = observer_dir("bank", root) / f"without_{s}"
-        why = "no saved observer"
-        if (d / "config.json").exists():
-            try:
-                obs = KKLObserver.load(d)
-                if _same_training(obs.meta.get("training", {}), want):
-                    out[s] = (obs, "loaded")
-                    continue
-                why = "the saved observer was trained with other settings or data"
-            except ValueError as e:
-                why = str(e)
+        obs, why = _saved_observer(d, want)
+        if obs is not None:
+            out[s] = (obs, "loaded")
+            continue
         if build_mode():
             raise RuntimeError(f"bank observer without sensor {s} under {d}: {why}; in the book's workflow its "
                                "training job makes it")
