@@ -253,3 +253,22 @@ def test_the_field_kinds_are_in_the_default_grid_and_simulate():
             i = r.sensor - 1
             assert np.allclose(y[b, k5:, i], y[b, k5 - 1, i], rtol=0, atol=1e-12)
             assert np.ptp(x[b, k5:, s.measured[i]]) > 0.1      # the true phase moves on
+
+
+def test_confusion_grid_draws_one_matrix_per_method():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    dec = pd.DataFrame({"method": ["a", "a", "b", "c", "c"], "sensor": [1, 2, 1, 2, 2],
+                        "isolated": [1, 0, 2, 2, 1]})
+    seen = []
+    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2, ncol=2, plot=lambda ax, M, m: seen.append((m, M)))
+    assert [m for m, _ in seen] == ["a", "b", "c"]
+    assert seen[0][1].loc["2", "none"] == 1 and seen[2][1].loc["2", "1"] == 1
+    assert [M.to_numpy().sum() for _, M in seen] == [2, 1, 2]
+    axes = fig.axes
+    assert len(axes) == 4 and not axes[3].axison and axes[0].axison
+    plt.close(fig)
+    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2)          # the default drawing
+    assert [ax.get_title() for ax in fig.axes[:3]] == ["a", "b", "c"]
+    plt.close(fig)

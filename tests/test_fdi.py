@@ -566,3 +566,27 @@ def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, caps
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1, err
         assert not out.exists()
+
+
+def test_noisy_twins_and_false_alarm_fractions():
+    """The twins share the dataset's initial conditions and grid and differ only by the noise seed; the
+    false-alarm fractions count runs with any crossing and samples over the threshold."""
+    from kkl_fdi.fdi import false_alarm_fractions, noisy_twins
+    system, design = kuramoto(), ObserverDesign(10, 5)
+    ds = generate(system, design, 2, 1, t_end=2.0, n_samples=201, burn_in=0.5)
+    a, b = noisy_twins(system, design, ds, [7, 8], 0.02)
+    for tw in (a, b):
+        assert np.array_equal(tw.x0, ds.x0) and np.array_equal(tw.t, ds.t)
+        assert tw.config["sigma_v"] == tw.config["sigma_w"] == 0.02
+    again = noisy_twins(system, design, ds, [7], 0.02)[0]
+    assert np.array_equal(again.y, a.y) and not np.array_equal(a.y, b.y)
+    same = generate(system, design, 2, 1, t_end=2.0, n_samples=201, burn_in=0.5, sigma_w=0.02, sigma_v=0.02,
+                    noise_seed=7, x0=ds.x0)
+    assert np.array_equal(same.y, a.y)
+    r = np.zeros((4, 5, 2))
+    r[0, 3, 1] = 2.0                      # one crossing, in run 0, sensor 2
+    r[1, 0, 0] = 2.0                      # one crossing in run 1, before the mask
+    assert false_alarm_fractions(r, 1.0) == (0.5, 2 / 40)
+    m = np.arange(5) >= 1
+    assert false_alarm_fractions(r, [1.0, 1.0], m) == (0.25, 1 / 32)
+    assert false_alarm_fractions(r, [1.0, 3.0], m) == (0.0, 0.0)   # a threshold per sensor

@@ -807,3 +807,23 @@ def shortfalls(dec: pd.DataFrame, monitored_s: float, method: str, cls: str) -> 
     by = by[by["method"] == method]
     bad = by[(by["detection"] < g["detection"]) | (by["isolation"] < g["isolation"])]
     return bad[["kind", "magnitude", "runs", "detection", "isolation", "delay_median"]].reset_index(drop=True)
+
+
+def confusion_grid(dec: pd.DataFrame, methods, n_y: int, ncol: int = 4, plot=None):
+    """One confusion matrix (true sensor × isolated sensor, :func:`confusion_matrix`) per method of the
+    faulty decisions ``dec``, drawn on a grid of ``ncol`` columns with
+    :func:`kkl_fdi.plotting.confusion` (or ``plot(ax, matrix, method)``); the unused axes are switched
+    off. Returns the figure."""
+    import matplotlib.pyplot as plt
+    if plot is None:
+        from .plotting import confusion as plot
+    methods = list(methods)
+    nrow = int(np.ceil(len(methods) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.9 * nrow), squeeze=False)
+    for ax, m in zip(axes.flat, methods):
+        g = dec[dec["method"] == m]
+        plot(ax, confusion_matrix(g["sensor"], g["isolated"], n_y), m)
+    for ax in list(axes.flat)[len(methods):]:
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
