@@ -22,3 +22,11 @@ def test_select_cells_keeps_the_cells_of_one_kind(tmp_path):
         assert any(keep in c.metadata.get("tags", []) for c in got)
     with pytest.raises(ValueError, match="kind"):
         select_cells(src, tmp_path / "x.ipynb", "spherical")
+
+
+def test_each_names_the_observers_only_when_there_are_several():
+    from kkl_fdi.book import each
+    assert each({"paper": 0.1234}, ".2f", " rad") == "0.12 rad"
+    assert each({"paper": 0.1234, "geometry": 2.0}, ".3g") == "0.123 (paper) and 2 (geometry)"
+    assert each({"a": 1, "b": 2, "c": 3}, "", " %") == "1.0 % (a), 2.0 % (b) and 3.0 % (c)"
+

@@ -72,3 +72,14 @@ def build_summary(records) -> dict:
     cpu = float(records["cpu_s"].sum())
     return {"jobs": int(len(records)), "span_s": span, "wall_sum_s": float(records["wall_s"].sum()),
             "cpu_sum_s": cpu, "busy_cores": cpu / span if span > 0 else float("nan")}
+
+
+def each(values: dict, fmt: str = "", unit: str = "") -> str:
+    """One number per observer as a phrase for the text: ``"0.12 rad (paper) and 0.034 rad (geometry)"``,
+    or just ``"0.12 rad"`` when there is one observer, so one sentence reads right for any system.
+    ``fmt`` is a format spec (``".3g"``), ``unit`` follows each number (``" rad"``, ``" %"``)."""
+    parts = [f"{float(x):{fmt}}{unit}" for x in values.values()]
+    if len(parts) == 1:
+        return parts[0]
+    named = [f"{p} ({k})" for p, k in zip(parts, values)]
+    return ", ".join(named[:-1]) + " and " + named[-1]
