@@ -11,7 +11,7 @@ def test_select_cells_keeps_the_cells_of_one_kind(tmp_path):
     import nbformat
 
     from kkl_fdi.book import KIND_TAGS, select_cells
-    src = ROOT / "notebooks" / "03_observer.ipynb"
+    src = ROOT / "notebooks" / "01_model.ipynb"   # it has cells of both kinds
     cells = nbformat.read(str(src), as_version=4).cells
     tags = [set(c.metadata.get("tags", [])) for c in cells]
     for kind, keep in KIND_TAGS.items():
@@ -30,3 +30,18 @@ def test_each_names_the_observers_only_when_there_are_several():
     assert each({"paper": 0.1234, "geometry": 2.0}, ".3g") == "0.123 (paper) and 2 (geometry)"
     assert each({"a": 1, "b": 2, "c": 3}, "", " %") == "1.0 % (a), 2.0 % (b) and 3.0 % (c)"
 
+
+def test_no_notebook_repeats_a_heading_or_a_figure_name():
+    """A notebook reads as one text in JupyterLab, whichever kind of system it runs for: the cells of the
+    two kinds never repeat a heading or a figure's ``:name:`` (the text that differs is glued)."""
+    import re
+
+    import nbformat
+    bad = []
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        md = [c.source for c in nbformat.read(str(path), as_version=4).cells if c.cell_type == "markdown"]
+        lines = [ln.strip() for s in md for ln in s.splitlines()]
+        heads = [ln for ln in lines if re.match(r"#+ ", ln)]
+        names = [ln for ln in lines if ln.startswith(":name:")]
+        bad += [f"{path.name}: {x!r} twice" for x in set(heads + names) if (heads + names).count(x) > 1]
+    assert not bad, "\n".join(bad)
