@@ -262,13 +262,14 @@ def test_confusion_grid_draws_one_matrix_per_method():
     dec = pd.DataFrame({"method": ["a", "a", "b", "c", "c"], "sensor": [1, 2, 1, 2, 2],
                         "isolated": [1, 0, 2, 2, 1]})
     seen = []
-    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2, ncol=2, plot=lambda ax, M, m: seen.append((m, M)))
+    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2, lambda ax, M, m: seen.append((m, M)), ncol=2)
     assert [m for m, _ in seen] == ["a", "b", "c"]
     assert seen[0][1].loc["2", "none"] == 1 and seen[2][1].loc["2", "1"] == 1
     assert [M.to_numpy().sum() for _, M in seen] == [2, 1, 2]
     axes = fig.axes
     assert len(axes) == 4 and not axes[3].axison and axes[0].axison
     plt.close(fig)
-    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2)          # the default drawing
+    from kkl_fdi.plotting import confusion
+    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2, confusion)   # the book's drawing
     assert [ax.get_title() for ax in fig.axes[:3]] == ["a", "b", "c"]
     plt.close(fig)

@@ -809,14 +809,13 @@ def shortfalls(dec: pd.DataFrame, monitored_s: float, method: str, cls: str) -> 
     return bad[["kind", "magnitude", "runs", "detection", "isolation", "delay_median"]].reset_index(drop=True)
 
 
-def confusion_grid(dec: pd.DataFrame, methods, n_y: int, ncol: int = 4, plot=None):
+def confusion_grid(dec: pd.DataFrame, methods, n_y: int, plot, ncol: int = 4):
     """One confusion matrix (true sensor × isolated sensor, :func:`confusion_matrix`) per method of the
-    faulty decisions ``dec``, drawn on a grid of ``ncol`` columns with
-    :func:`kkl_fdi.plotting.confusion` (or ``plot(ax, matrix, method)``); the unused axes are switched
-    off. Returns the figure."""
+    faulty decisions ``dec``, each drawn by ``plot(ax, matrix, method)`` (the book passes
+    :func:`kkl_fdi.plotting.confusion`; this module does not import the plotting module, so that an edit of
+    it does not rerun the benchmark) on a grid of ``ncol`` columns; the unused axes are switched off.
+    Returns the figure."""
     import matplotlib.pyplot as plt
-    if plot is None:
-        from .plotting import confusion as plot
     methods = list(methods)
     nrow = int(np.ceil(len(methods) / ncol))
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.9 * nrow), squeeze=False)
