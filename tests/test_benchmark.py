@@ -282,3 +282,31 @@ def test_simulate_batch_records_are_independent_and_faults_stay_on_their_record(
     v1 = np.random.default_rng(6).standard_normal((1, n, s.n_y))
     one = simulate_batch(s, case["x0"][None], case["t"], 0.02, w1, v1)
     assert np.array_equal(one["y"][0], case["y"])
+def test_confusion_grid_draws_one_matrix_per_method():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    dec = pd.DataFrame({"method": ["a", "a", "b", "c", "c"], "sensor": [1, 2, 1, 2, 2],
+                        "isolated": [1, 0, 2, 2, 1]})
+    seen = []
+    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2, lambda ax, M, m: seen.append((m, M)), ncol=2)
+    assert [m for m, _ in seen] == ["a", "b", "c"]
+    assert seen[0][1].loc["2", "none"] == 1 and seen[2][1].loc["2", "1"] == 1
+    assert [M.to_numpy().sum() for _, M in seen] == [2, 1, 2]
+    axes = fig.axes
+    assert len(axes) == 4 and not axes[3].axison and axes[0].axison
+    plt.close(fig)
+    from kkl_fdi.book.plotting import confusion
+    fig = bm.confusion_grid(dec, ["a", "b", "c"], 2, confusion)   # the book's drawing
+    assert [ax.get_title() for ax in fig.axes[:3]] == ["a", "b", "c"]
+    plt.close(fig)
+
+
+def test_smallest_magnitudes_names_what_drop_smallest_leaves_out():
+    spec = bm.BenchmarkSpec(kinds=["failure", "bias", "sinusoid"])
+    assert bm.smallest_magnitudes(spec) == "0.1 for bias, 0.5 for sinusoid"      # failure has one magnitude
+    dec = pd.DataFrame({"kind": ["bias", "bias", "sinusoid", "sinusoid", "failure", "none"],
+                        "magnitude": [0.1, 0.5, 0.5, 1.0, 1.0, 0.0]})
+    assert bm.drop_smallest(dec)["magnitude"].tolist() == [0.5, 1.0, 1.0, 0.0]
+    assert bm.fault_class({"kind": "bias", "magnitude": bm.ABRUPT_BIAS}) == bm.ABRUPT
+    assert bm.fault_class({"kind": "bias", "magnitude": 0.1}) is None

@@ -55,6 +55,9 @@ ALLOW: list[tuple[str, str, str]] = [
     ("book/systems.md", r"\(0\.2,\s*0\.2,\s*5\.7\)", "Rössler's classic parameters, the definition of the system"),
     ("notebooks/90_performance.ipynb", r"[≥≤]\s*\d+",
      "the goals column: the project's performance requirements, which the measured column is judged by"),
+    # --- the sources' own values, quoted with their source
+    ("notebooks/09_benchmark.ipynb", r"factor 1\.2\)", "the wind-turbine benchmark's own gain factor (odgaard2013), "
+     "the source the gain fault's magnitude is taken from"),
     # --- the CLI's constants, on its reference page (test_cli_constants_in_the_prose_are_the_codes)
     ("book/cli.md", r"more than 0\.1 %", "LineReader's rtol = 1e-3: the tolerance on the time step"),
     ("book/cli.md", r"default 20 000", "the default of --block"),

@@ -13,6 +13,7 @@ all of them.
 """
 from .grid import (  # noqa: F401
     ABRUPT,
+    ABRUPT_BIAS,
     DEFAULT_MAGNITUDES,
     FIELD,
     FIELD_KINDS,
@@ -26,11 +27,13 @@ from .grid import (  # noqa: F401
     record_seed_base,
     scenarios,
     simulate_records,
+    smallest_magnitudes,
     spec_from_dict,
 )
 from .report import (  # noqa: F401
     GOALS,
     best_method,
+    confusion_grid,
     confusion_matrix,
     curve,
     drop_smallest,

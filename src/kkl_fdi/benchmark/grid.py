@@ -211,12 +211,11 @@ def chunk_rows(rows: pd.DataFrame, job: int, n_jobs: int) -> pd.DataFrame:
     return rows[rows["rep"] % int(n_jobs) == int(job)]
 
 
-ABRUPT = "abrupt (failure, bias ≥ 0.5)"
-
-
+# ------------------------------------------------------------------------------------- classes
+#: A bias at least this large is an abrupt fault (with a failure); smaller ones are near the noise floor.
+ABRUPT_BIAS = 0.5
+ABRUPT = f"abrupt (failure, bias ≥ {ABRUPT_BIAS:g})"
 SMOOTH = "smooth and growing (sigmoid, noise, sinusoid)"
-
-
 FIELD = "the field's kinds (stuck, drift, gain, intermittent)"
 
 
@@ -225,7 +224,8 @@ FIELD_KINDS = tuple(k for k in KINDS if k not in PAPER_KINDS)
 
 
 def fault_class(row) -> str | None:
-    if row["kind"] == "failure" or (row["kind"] == "bias" and abs(row["magnitude"]) >= 0.5):
+    """The summaries' class of a scenario row (None: a small bias, in no class)."""
+    if row["kind"] == "failure" or (row["kind"] == "bias" and abs(row["magnitude"]) >= ABRUPT_BIAS):
         return ABRUPT
     if row["kind"] in ("sigmoid", "noise", "sinusoid"):
         return SMOOTH
@@ -237,3 +237,10 @@ def fault_class(row) -> str | None:
 def spec_from_dict(d: dict) -> BenchmarkSpec:
     """A :class:`BenchmarkSpec` from its saved dictionary (``to_dict``)."""
     return BenchmarkSpec(**{k: (tuple(v) if k == "onset_range" else v) for k, v in d.items()})
+
+
+def smallest_magnitudes(spec: BenchmarkSpec) -> str:
+    """The smallest magnitude of each fault kind of ``spec`` that has several, in words (the faults that
+    :func:`kkl_fdi.benchmark.report.drop_smallest` leaves out), e.g. ``"0.1 for bias, 0.5 for sinusoid"``."""
+    parts = [f"{min(spec.magnitudes[k]):g} for {k}" for k in spec.kinds if len(set(spec.magnitudes[k])) > 1]
+    return ", ".join(parts) if parts else "no kind has several magnitudes"

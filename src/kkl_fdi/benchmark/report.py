@@ -172,3 +172,22 @@ def shortfalls(dec: pd.DataFrame, monitored_s: float, method: str, cls: str) -> 
     by = by[by["method"] == method]
     bad = by[(by["detection"] < g["detection"]) | (by["isolation"] < g["isolation"])]
     return bad[["kind", "magnitude", "runs", "detection", "isolation", "delay_median"]].reset_index(drop=True)
+
+
+def confusion_grid(dec: pd.DataFrame, methods, n_y: int, plot, ncol: int = 4):
+    """One confusion matrix (true sensor × isolated sensor, :func:`confusion_matrix`) per method of the
+    faulty decisions ``dec``, each drawn by ``plot(ax, matrix, method)`` (the book passes
+    :func:`kkl_fdi.book.plotting.confusion`; this module does not import the plotting module, so that an edit of
+    it does not rerun the benchmark) on a grid of ``ncol`` columns; the unused axes are switched off.
+    Returns the figure."""
+    import matplotlib.pyplot as plt
+    methods = list(methods)
+    nrow = int(np.ceil(len(methods) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.9 * nrow), squeeze=False)
+    for ax, m in zip(axes.flat, methods):
+        g = dec[dec["method"] == m]
+        plot(ax, confusion_matrix(g["sensor"], g["isolated"], n_y), m)
+    for ax in list(axes.flat)[len(methods):]:
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
