@@ -90,3 +90,25 @@ def test_docstrings_name_equations_by_labels_the_book_defines():
     assert used <= defined, sorted(used - defined)
     table = (ROOT / "book" / "problem.md").read_text().split("## The paper's labels and the book's", 1)[1]
     assert defined <= set(re.findall(r"\{eq\}`(eq-[a-z0-9-]+)`", table)), sorted(defined)
+
+
+def test_render_touches_prose_pages_that_glue_from_a_changed_notebook(tmp_path):
+    """Sphinx reads again only pages newer than its environment: a prose page that glues from a notebook
+    is touched when that notebook is newer, and only then."""
+    import os
+    import sys
+    sys.path.insert(0, str(ROOT / "workflow" / "scripts"))
+    import render
+    (tmp_path / "book").mkdir()
+    (tmp_path / "notebooks").mkdir()
+    reader = tmp_path / "book" / "theory.md"
+    reader.write_text("about {glue:text}`../notebooks/05_isolation.ipynb::noise_pred:.1f`")
+    other = tmp_path / "book" / "intro.md"
+    other.write_text("no glue here")
+    nb = tmp_path / "notebooks" / "05_isolation.ipynb"
+    nb.write_text("{}")
+    for p, t in ((reader, 1_000), (other, 1_000), (nb, 2_000)):
+        os.utime(p, (t, t))
+    assert render.touch_glue_readers(tmp_path) == ["theory.md"]
+    assert reader.stat().st_mtime > nb.stat().st_mtime and other.stat().st_mtime == 1_000
+    assert render.touch_glue_readers(tmp_path) == []            # now newer than the notebook: left alone

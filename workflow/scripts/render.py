@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -67,6 +69,25 @@ def mathjax(static: Path) -> None:
     sync_tree(src, static / "mathjax")
 
 
+GLUE_FROM = re.compile(r"\{glue(?::\w+)?\}`(?:\.\./)?notebooks/([\w.-]+\.ipynb)::")
+
+
+def touch_glue_readers(st: Path) -> list:
+    """A prose page that glues a value from a notebook (``{glue:text}`../notebooks/05_isolation.ipynb::key```)
+    must be read again when that notebook changed, although the page itself did not: Sphinx reads again
+    only pages newer than its environment. Touch each such page of the stage that is older than a
+    notebook it glues from; returns the pages touched."""
+    out = []
+    for page in sorted((st / "book").glob("*.md")):
+        for name in set(GLUE_FROM.findall(page.read_text())):
+            nb = st / "notebooks" / name
+            if nb.exists() and nb.stat().st_mtime_ns > page.stat().st_mtime_ns:
+                os.utime(page)
+                out.append(page.name)
+                break
+    return out
+
+
 def stage(fresh: bool = False) -> Path:
     st = BUILD / "stage"
     if fresh:
@@ -81,6 +102,7 @@ def stage(fresh: bool = False) -> Path:
         shutil.copy2(ROOT / page, src / "notebooks" / Path(page).name)
     copied = sync_tree(src, st, keep=("_build", "_static"))
     shutil.rmtree(src)
+    touch_glue_readers(st)
     mathjax(st / "_static")
     print(f"[render] staged: {copied} file(s) changed", flush=True)
     return st

@@ -364,6 +364,17 @@ def workspace(artifacts=None, run: str = "run", quiet: bool = False) -> Path:
     return target
 
 
+def open_chain(artifacts=None, run: str = "run", variants=None):
+    """What a page of the chain opens first: its folder (:func:`workspace`), the system, the design and the
+    setup (:func:`load_setup`), and the observers of ``variants`` (None: every one notebook 03 trained, in
+    the order of :data:`kkl_fdi.models.VARIANTS`). Returns (folder, system, design, setup, {variant:
+    observer})."""
+    root = workspace(artifacts, run)
+    system, design, setup = load_setup(root)
+    variants = list(variants) if variants else trained_variants(root, default_first=False)
+    return root, system, design, setup, {v: load_observer(v, root) for v in variants}
+
+
 def _seed(target: Path, book: Path) -> int:
     """Hard-link (else copy) into ``target`` every file of ``book`` that ``target`` lacks; returns the count."""
     import os
