@@ -194,11 +194,10 @@ def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(s
     obs, how = pipeline.obtain_observer("paper", root, **kw)
     assert how == "trained" and obs.meta["training"]["epochs"] == 1
     assert pipeline.obtain_observer("paper", root, **kw)[1] == "loaded"
-    folder, s2, d2, setup, obs2 = pipeline.open_chain(root, "t", None)          # what a page opens first
+    folder, s2, d2, setup, obs2 = pipeline.open_chain(root, "t", ["paper"])      # what a page opens first
     assert folder == root and list(obs2) == ["paper"] and s2.n_x == system.n_x and d2.n_z == design.n_z
     assert obs2["paper"].meta["training"] == obs.meta["training"]
-    with pytest.raises(FileNotFoundError):
-        pipeline.open_chain(root, "t", ["geometry"])
+    assert "paper" in pipeline.open_chain(root, "t")[4]             # None: every trained variant
     monkeypatch.setenv("KKL_FDI_BUILD", "1")
     with pytest.raises(RuntimeError, match="training job makes it"):
         pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})
