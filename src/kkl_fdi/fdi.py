@@ -393,7 +393,7 @@ def score_case(res: FDIResult, onsets: dict, window: float = 0.1) -> dict:
 def noisy_twins(system, design, ds, seeds, sigma: float) -> list:
     """Noisy twins of the runs of dataset ``ds``: for each noise seed, the same initial conditions,
     time grid and burn-in, with process and measurement noise w, v of standard deviation ``sigma``
-    (eq. (system_state) and (system_output) of the paper, w held over each sample interval). These are
+    (book eq-system, the paper's system_state and system_output; w held over each sample interval). These are
     the fault-free noisy runs on which notebooks 4 and 5 calibrate thresholds and count false alarms."""
     from .data import generate
     cfg = ds.config
@@ -405,7 +405,7 @@ def false_alarm_fractions(stat, threshold, mask=None) -> tuple[float, float]:
     """How often a fault-free statistic of shape (runs, T, n_y) crosses its threshold (a scalar or one
     per sensor) at the samples ``mask`` selects (all when None): the fraction of runs with any crossing
     and the fraction of samples over it. With ``stat`` = r_i and the threshold τ_i this is the detection
-    rule r_i > τ_i of eq. (taui); with r̃_i (eq. (inc_residual-i)) and r_Δ the isolation rule."""
+    rule r_i > τ_i of book eq-tau; with r̃_i (book eq-diff-residual) and r_Δ the isolation rule."""
     stat = np.asarray(stat)
     over = (stat if mask is None else stat[:, mask]) > np.asarray(threshold)
     return float(over.any(axis=(1, 2)).mean()), float(over.mean())
