@@ -4,7 +4,7 @@ title: "kkl-fdi: sensor FDI with neural KKL observers"
 author: "kkl-fdi contributors"
 copyright: "2026"
 only_build_toc_files: true
-exclude_patterns: [".venv", "_build", "src", "tests", "benchmarks", "tools", "profiles", ".pytest_cache", "**/.ipynb_checkpoints", "README.md"]
+exclude_patterns: [".venv", "_build", "src", "tests", "perf", "tools", "profiles", ".pytest_cache", "**/.ipynb_checkpoints", "README.md"]
 
 execute:
   execute_notebooks: "off"
@@ -28,7 +28,8 @@ sphinx:
     # MathJax is served from the site itself (npm's mathjax, copied in by the build), so the math
     # is typeset without network access.
     mathjax_path: mathjax/tex-chtml.js
-    html_static_path: ["_static"]
+    html_static_path: ["_static", "book/_static"]
+    html_css_files: ["kkl.css"]        # book/_static/kkl.css: wide figures
     nb_merge_streams: true
     suppress_warnings: ["mystnb.unknown_mime_type"]
 

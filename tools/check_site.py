@@ -23,7 +23,7 @@ from urllib.parse import unquote, urlparse
 
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync", "--disable-quic"]
-PAGES = ["book/intro.html", "notebooks/06_case_a.html"]
+PAGES = ["book/intro.html", "notebooks/06_case_a.html", "notebooks/07_fig2.html"]
 
 
 class Links(HTMLParser):
@@ -69,6 +69,16 @@ def dump_dom(browser: str, url: str) -> str:
     return out.stdout
 
 
+def wide_figures_styled(site: Path, dom: str) -> bool:
+    """Whether a stylesheet the page links has a rule for figure.full-width (the theme's own rule reaches
+    only div.full-width, so a wide figure would stay in the text column)."""
+    for href in re.findall(r'<link[^>]+href="([^"]+\.css)[^"]*"', dom):
+        path = site / "_static" / Path(urlparse(href).path).name
+        if path.exists() and re.search(r"figure\.full-width\s*\{", path.read_text(errors="replace")):
+            return True
+    return False
+
+
 def check_pages(site: Path, browser: str) -> list[str]:
     bad = []
     class Quiet(http.server.SimpleHTTPRequestHandler):
@@ -101,6 +111,8 @@ def check_pages(site: Path, browser: str) -> list[str]:
                 path = (site / Path(page).parent / s).resolve()
                 if not path.exists() or path.stat().st_size == 0:
                     bad.append(f"{page}: image {s} missing or empty")
+            if re.search(r'<figure[^>]+class="[^"]*full-width', dom) and not wide_figures_styled(site, dom):
+                bad.append(f"{page}: a full-width figure, but no stylesheet of the page widens figure.full-width")
             print(f"[site] {page}: {n_math} typeset math elements, {len(figs)} figures")
     finally:
         srv.shutdown()

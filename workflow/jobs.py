@@ -620,6 +620,7 @@ BOOK_FILES = ("_config.yml", "_toc.yml", "references.bib")
 
 def render_inputs(jobs: dict) -> list:
     book = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "book").glob("*.md"))
+    book += sorted(str(p.relative_to(ROOT)) for p in (ROOT / "book" / "_static").glob("*") if p.is_file())
     pages = sorted(j.executed for j in jobs.values() if j.kind == "notebook")
     return list(BOOK_FILES) + book + pages + ["workflow/scripts/render.py"]
 
