@@ -251,10 +251,13 @@ def _blocks(reader: LineReader, fh, size: int = 20000):
 def cmd_detect(a) -> int:
     if a.block < 2:      # 0 or less would read the whole file at once, 1 could not give a first spacing
         raise CLIError(f"--block: must be at least 2 samples, got {a.block}")
-    if a.frozen < 0 or a.frozen == 1:
-        raise CLIError(f"--frozen: need a number of readings ≥ 2, or 0 for off, got {a.frozen}")
+    from .fdi import check_frozen
+    try:
+        frozen = check_frozen(a.frozen)
+    except ValueError as e:
+        raise CLIError(f"--{e}") from None
     obs, det = _detector(a)
-    det.frozen = a.frozen or None
+    det.frozen = frozen
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
     if a.output is None:

@@ -72,11 +72,7 @@ class FDIResult:
 
     def summary(self) -> dict:
         n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
-        return {"detected_at": self.detection_time,
-                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
-                "invalid": {str(k): v for k, v in sorted(self.invalid_times.items())},
-                "frozen": {str(k): v for k, v in sorted(self.frozen_times.items())},
-                "samples_with_missing_readings": n_missing, "samples": int(np.asarray(self.t).size)}
+        return _summary(self, n_missing, int(np.asarray(self.t).size))
 
 
 def check_cusum(cusum: dict, n_y: int) -> dict:
@@ -95,6 +91,14 @@ def check_cusum(cusum: dict, n_y: int) -> dict:
         raise ValueError(f"cusum: drift must be ≥ 0, got {cusum.get('drift')}")
     out["drift"] = d
     return out
+
+
+def check_frozen(n) -> int | None:
+    """The frozen-reading count N of ``Detector(frozen=N)``, checked: a whole number ≥ 2, or 0 / None for
+    off (returned as None); ValueError names ``frozen``."""
+    if n is not None and (int(n) != n or int(n) < 0 or int(n) == 1):
+        raise ValueError(f"frozen: need a whole number of readings ≥ 2 (or 0 for off), got {n}")
+    return int(n) if n else None
 
 
 def frozen_mask(y, n: int, last=None, run=None):
@@ -126,9 +130,7 @@ class Detector:
         """``cusum`` ({'mu', 'sd', 'drift', 'h'}) makes it a CUSUM detector on r_i (τ and r_Δ are then unused
         and may be ``inf``). ``frozen=N`` flags a sensor whose reading repeats exactly N times in a row
         (see the module's docstring); None or 0: off."""
-        if frozen is not None and (int(frozen) != frozen or int(frozen) < 0 or int(frozen) == 1):
-            raise ValueError(f"frozen: need a whole number of readings ≥ 2 (or 0 for off), got {frozen}")
-        self.frozen = int(frozen) if frozen else None
+        self.frozen = check_frozen(frozen)
         self.cusum = None if cusum is None else check_cusum(cusum, obs.system.n_y)
         tau = np.broadcast_to(np.asarray(tau, dtype=np.float64), (obs.system.n_y,)).copy()
         if np.any(~(tau > 0)):
@@ -305,7 +307,7 @@ class OnlineDetector:
         self.invalid_times: dict[int, float] = {}
         self.frozen_times: dict[int, float] = {}
         self.y_raw_last = None
-        self.frozen_run = np.zeros(det.obs.system.n_y)
+        self.frozen_run = None
         self.n_samples = 0
         self.n_missing = 0
 
@@ -317,10 +319,8 @@ class OnlineDetector:
         miss, inv = self.obs.last_flags
         frozen = np.zeros(inv.shape, bool)
         if self.det.frozen:
-            same = y_raw == self.y_raw_last if self.y_raw_last is not None else frozen
-            self.frozen_run = np.where(same, self.frozen_run + 1, 0)
-            frozen = self.frozen_run >= self.det.frozen - 1
-            self.y_raw_last = y_raw
+            m, self.frozen_run = frozen_mask(y_raw[None], self.det.frozen, self.y_raw_last, self.frozen_run)
+            frozen, self.y_raw_last = m[0], y_raw
             for i in np.flatnonzero(frozen):
                 self.frozen_times.setdefault(int(i) + 1, float(t_k))
         inv_only, inv = inv, inv | frozen
@@ -354,13 +354,16 @@ class OnlineDetector:
         return _summary(self)
 
 
-def _summary(s) -> dict:
-    """The summary of a stream (a :class:`StreamState` or an :class:`OnlineDetector`)."""
+def _summary(s, n_missing: int | None = None, n_samples: int | None = None) -> dict:
+    """The summary of a record or a stream (an :class:`FDIResult`, a :class:`StreamState` or an
+    :class:`OnlineDetector`): first alarm times, and the counts of samples (``s.n_missing`` and
+    ``s.n_samples`` unless given)."""
     return {"detected_at": s.detection_time,
             "isolated": {str(k): v for k, v in sorted(s.isolation_times.items())},
             "invalid": {str(k): v for k, v in sorted(s.invalid_times.items())},
             "frozen": {str(k): v for k, v in sorted(s.frozen_times.items())},
-            "samples_with_missing_readings": s.n_missing, "samples": s.n_samples}
+            "samples_with_missing_readings": s.n_missing if n_missing is None else n_missing,
+            "samples": s.n_samples if n_samples is None else n_samples}
 
 
 def score_case(res: FDIResult, onsets: dict, window: float = 0.1) -> dict:
