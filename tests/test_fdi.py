@@ -1,3 +1,4 @@
+import io
 import json
 
 import numpy as np
@@ -7,7 +8,7 @@ from kkl_fdi import KKLObserver, ObserverDesign, artifacts, kuramoto
 from kkl_fdi.cli import main
 from kkl_fdi.data import generate
 from kkl_fdi.faults import FIG2_CASES, Fault, apply, make_faults
-from kkl_fdi.fdi import Detector, frozen_mask, score_case
+from kkl_fdi.fdi import Detector, frozen_mask, lost_mask, run_lengths, score_case
 from kkl_fdi.scenario import simulate_case
 from kkl_fdi.training import train
 
@@ -625,6 +626,133 @@ def test_cli_flags_a_stuck_sensor_by_default(model, tmp_path, capsys):
     for bad in ("1", "-3"):
         assert main(["detect", str(src), "-o", str(out), "--model", str(tmp_path / "none"), "--frozen", bad]) == 2
         assert "--frozen" in capsys.readouterr().err
+
+
+def test_run_lengths_and_lost_mask_go_on_across_blocks():
+    """The run length of a condition (shared by the frozen and the lost checks) and the lost mask: a sensor
+    is lost at its N-th missing reading in a row, and stays lost while the run lasts; a stream cut into
+    blocks anywhere gives the mask and the run of the whole."""
+    runs, run = run_lengths(np.array([[True], [True], [False], [True]]), run=[3])
+    assert runs[:, 0].tolist() == [4, 5, 0, 1] and run.tolist() == [1]      # the carry counts the leading run
+    nan = np.nan
+    y = np.array([[0.1, nan], [nan, nan], [nan, nan], [nan, 1.0], [0.2, nan], [nan, nan], [nan, np.inf]])
+    m, run = lost_mask(y, 2)
+    assert m[:, 0].tolist() == [False, False, True, True, False, False, True]
+    assert m[:, 1].tolist() == [False, True, True, False, False, True, False]   # inf is a reading, not missing
+    assert run.tolist() == [2, 0]
+    assert np.array_equal(lost_mask(y, 1)[0], np.isnan(y)) and not lost_mask(y, 4)[0].any()
+    for k in range(1, len(y)):
+        m1, r1 = lost_mask(y[:k], 2)
+        m2, r2 = lost_mask(y[k:], 2, run=r1)
+        assert np.array_equal(np.concatenate([m1, m2]), m) and np.array_equal(r2, run), k
+    z = np.array([[0.1, 1.0], [0.2, 1.0], [0.2, 1.0], [0.2, 1.0], [0.3, nan], [0.3, nan], [0.3, 2.0]])
+    fm, frun = frozen_mask(z, 3)
+    for k in range(1, len(z)):                                  # the frozen check, on the shared code
+        m1, r1 = frozen_mask(z[:k], 3)
+        m2, r2 = frozen_mask(z[k:], 3, last=z[k - 1], run=r1)
+        assert np.array_equal(np.concatenate([m1, m2]), fm) and np.array_equal(r2, frun), k
+
+
+def test_a_lost_sensor_is_detected_and_isolated_in_every_form(model):
+    """Detector(lost=N): a sensor whose reading is missing N times in a row is a fault of that sensor at the
+    N-th missing reading, in a whole record, in blocks (the run carried across them) and online alike; a
+    shorter gap is only held and counted; off by default."""
+    path, obs = model
+    sim = simulate_case(obs.system, [], sigma=0.02, seed=3, t_end=8.0, dt=obs.meta["dt"])
+    t, y = sim["t"], sim["y"].copy()
+    k0 = int(np.searchsorted(t, 5.0))
+    y[k0:k0 + 200, 1] = np.nan                 # sensor 2 missing for 200 readings from 5 s
+    y[k0 + 10:k0 + 30, 3] = np.nan             # sensor 4 missing for 20: a gap, held
+    off = Detector.from_thresholds(obs, path).run(t, y)
+    assert off.summary()["lost"] == {} and not off.lost.any()
+    det = Detector.from_thresholds(obs, path)
+    det.lost = 50
+    res = det.run(t, y)
+    assert res.lost_times == {2: t[k0 + 49]}                                 # readings k0 … k0 + 49: 50
+    assert np.flatnonzero(res.lost[:, 1]).tolist() == list(range(k0 + 49, k0 + 200)) and not res.lost[:, 3].any()
+    assert res.detected[k0 + 49] and res.isolated[k0 + 49:k0 + 200, 1].all()
+    assert res.isolation_times[2] <= t[k0 + 49] and res.detection_time <= t[k0 + 49]
+    assert res.summary()["lost"] == {"2": t[k0 + 49]} and res.summary()["samples_with_missing_readings"] == 200
+    assert list(res.summary()) == ["detected_at", "isolated", "invalid", "frozen", "lost",
+                                   "samples_with_missing_readings", "samples"]
+    for size in (97, 37):                      # blocks shorter than the run too
+        state = det.state()
+        parts = list(det.run_chunks([(t[i:i + size], y[i:i + size]) for i in range(0, t.size, size)], state))
+        assert np.array_equal(np.concatenate([p.lost for p in parts]), res.lost)
+        assert np.array_equal(np.concatenate([p.isolated for p in parts]), res.isolated)
+        assert state.summary() == res.summary()
+    on = det.online(obs.meta["dt"])
+    steps = [on.step(tk, yk) for tk, yk in zip(t, y)]
+    assert np.array_equal(np.stack([s.lost for s in steps]), res.lost)
+    assert np.array_equal(np.stack([s.isolated for s in steps]), res.isolated)
+    assert on.summary() == res.summary()
+    det.lost = 1                               # every missing reading
+    assert det.run(t, y).lost_times == {2: t[k0], 4: t[k0 + 10]}
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match="^lost:"):
+            Detector(obs, 1.0, 1.0, lost=bad)
+
+
+def _lost_record(obs, tmp_path, n_lost=2000):
+    """A noise-free fault-free input CSV of 20 s, the same with its sensors all empty for the last ``n_lost``
+    samples, the times of its samples (as written) and the first empty sample."""
+    sim = simulate_case(obs.system, [], sigma=0.0, seed=5, t_end=20.0, dt=obs.meta["dt"])
+    src = tmp_path / "clean.csv"
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack([sim["t"], sim["y"]]), delimiter=",", fmt="%.12g")
+    src.write_text("t,y1,y2,y3,y4,y5\n" + buf.getvalue())
+    lines = src.read_text().splitlines()
+    t = [float(line.split(",")[0]) for line in lines[1:]]
+    k0 = len(t) - n_lost
+    for k in range(k0, len(t)):
+        lines[k + 1] = lines[k + 1].split(",")[0] + "," * 5
+    bad = tmp_path / "lost.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    return src, bad, t, k0
+
+
+def test_cli_flags_a_record_it_could_not_use(model, tmp_path, capsys, monkeypatch):
+    """The silent "no fault": sensors all missing for most of a record. kkl-fdi detect finds them lost by
+    default (the file and the stream alike) and warns on stderr; --lost 0 gives the old, silent decision
+    but still the warning; a bad --lost is refused before the model is read."""
+    import sys
+
+    from kkl_fdi.cli import LOST_DEFAULT
+    path, obs = model
+    src, bad, t, k0 = _lost_record(obs, tmp_path)
+    out = tmp_path / "o.csv"
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--method", "paper"]) == 0
+    clean = capsys.readouterr()
+    assert json.loads(clean.out)["lost"] == {} and clean.err == ""         # no missing readings: no warning
+    assert main(["detect", str(bad), "-o", str(out), "--model", str(path), "--method", "paper"]) == 0
+    cap = capsys.readouterr()
+    got = json.loads(cap.out)
+    at = t[k0 + LOST_DEFAULT - 1]
+    assert got["lost"] == {str(i): at for i in range(1, 6)} and got["samples_with_missing_readings"] == 2000
+    assert got["detected_at"] is not None and got["detected_at"] <= at
+    assert all(got["isolated"][str(i)] <= at for i in range(1, 6))
+    share = 100 * 2000 / len(t)
+    assert cap.err.count("\n") == 1 and cap.err.startswith("kkl-fdi: warning: ")
+    assert f"2000 of {len(t)} samples ({share:.1f} %)" in cap.err and "lost sensor(s) 1, 2, 3, 4, 5" in cap.err
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert rows.shape[1] == 1 + 2 * 5 + 1 + 3 * 5                           # the per-sample CSV is unchanged
+    assert main(["detect", str(bad), "-o", str(out), "--model", str(path), "--method", "paper", "--lost", "0"]) == 0
+    cap = capsys.readouterr()
+    old = json.loads(cap.out)
+    assert old["lost"] == {} and old["detected_at"] is None and old["isolated"] == {}    # the silent "no fault"
+    assert cap.err.startswith("kkl-fdi: warning: ") and "no sensor lost" in cap.err
+    assert main(["detect", str(bad), "-o", str(out), "--model", str(path), "--method", "paper", "--lost", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["lost"] == {str(i): t[k0] for i in range(1, 6)}
+    # the stream: one "lost" event per sensor when it is lost, and the summary of the file
+    monkeypatch.setattr(sys, "stdin", io.StringIO(bad.read_text()))
+    assert main(["detect", "-", "--model", str(path), "--method", "paper"]) == 0
+    events = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [e for e in events if e["event"] == "lost"] == [{"event": "lost", "t": at, "sensor": i} for i in range(1, 6)]
+    assert {k: v for k, v in events[-1].items() if k != "event"} == got
+    assert main(["detect", str(bad), "-o", str(tmp_path / "n.csv"), "--model", str(tmp_path / "none"),
+                 "--lost", "-1"]) == 2                              # refused before the (missing) model is read
+    err = capsys.readouterr().err
+    assert err.startswith("kkl-fdi: error: --lost:") and err.count("\n") == 1 and not (tmp_path / "n.csv").exists()
 def test_noisy_twins_and_false_alarm_fractions():
     """The twins share the dataset's initial conditions and grid and differ only by the noise seed; the
     false-alarm fractions count runs with any crossing and samples over the threshold."""

@@ -64,6 +64,10 @@ ALLOW: list[tuple[str, str, str]] = [
     ("book/cli.md", r"\$10\^\{12\}\$", "observer.INVALID_ABS: readings beyond it are invalid"),
     ("book/cli.md", r"status 130", "the exit status after Ctrl-C (128 + SIGINT)"),
     ("book/cli.md", r"\(default 100 readings\)", "the default of detect's --frozen (cli.FROZEN_DEFAULT)"),
+    ("book/cli.md", r"\(default 100 missing readings\)", "the default of detect's --lost (cli.LOST_DEFAULT)"),
+    ("book/cli.md", r"more than 5 % of the samples", "the share of samples with a missing reading over which "
+     "detect warns (cli.MISSING_WARN; a single digit, which the scanner skips anyway: listed so that it is "
+     "checked against the code)"),
     ("book/cli.md", r"\(default 0\.02\)", "the default of simulate's --sigma"),
 ]
 
@@ -276,6 +280,8 @@ def test_cli_constants_in_the_prose_are_the_codes():
     assert observer.INVALID_ABS == 1e12
     ap = cli.build_parser()
     assert ap.parse_args(["detect", "x.csv"]).block == 20000
-    assert ap.parse_args(["detect", "x.csv"]).frozen == 100
+    assert ap.parse_args(["detect", "x.csv"]).frozen == cli.FROZEN_DEFAULT == 100
+    assert ap.parse_args(["detect", "x.csv"]).lost == cli.LOST_DEFAULT == 100
+    assert cli.MISSING_WARN == 0.05
     assert ap.parse_args(["simulate", "--case", "a", "-o", "x.csv"]).sigma == 0.02
     assert "return 130" in inspect.getsource(cli)

@@ -11,13 +11,16 @@ Input CSV: header ``t,y1,…,y{n_y}``, one row per sample, t strictly increasing
 model was trained for. A file of any length is read and decided in blocks (memory stays bounded).
 An empty field or ``nan`` is a missing reading (held, counted); ``inf`` or a reading beyond
 ``kkl_fdi.observer.INVALID_ABS`` is an invalid reading, a fault of its sensor; so is a frozen reading,
-repeated exactly ``--frozen`` times in a row (a stuck sensor). Output CSV: ``t,
+repeated exactly ``--frozen`` times in a row (a stuck sensor), and a lost sensor, whose reading is
+missing ``--lost`` times in a row. Output CSV: ``t,
 r1..r{n_y}, dr1..dr{n_y}, detected, isolated1..isolated{n_y}, missing1.., invalid1..``. ``detect``
 prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …}, "invalid": {…},
-"frozen": {…}, "method": …, "thresholds": …, "threshold_values": {…}, …}``;
+"frozen": {…}, "lost": {…}, "samples_with_missing_readings": n, "samples": n, "method": …,
+"thresholds": …, "threshold_values": {…}}``;
 with ``-`` it prints one JSON line per alarm as it happens, and the summary at the end of the input
-(or when interrupted). Errors are one line on stderr and exit status 2; nothing is written to OUTPUT
-on error.
+(or when interrupted). A file with missing readings in more than :data:`MISSING_WARN` of its samples
+also gets one warning line on stderr (``kkl-fdi: warning: …``), whatever the decision. Errors are one
+line on stderr and exit status 2; nothing is written to OUTPUT on error.
 """
 from __future__ import annotations
 
@@ -35,6 +38,13 @@ import numpy as np
 #: ``detect --frozen``: readings repeated exactly this many times in a row freeze a sensor (0.75 s at the
 #: paper's sample spacing; noise at the paper's σ makes even two equal readings in a row all but impossible).
 FROZEN_DEFAULT = 100
+
+#: ``detect --lost``: a sensor whose reading is missing this many times in a row is lost (0.75 s at the
+#: paper's sample spacing, as for a frozen one).
+LOST_DEFAULT = 100
+
+#: ``detect`` on a file warns on stderr when more than this share of its samples have a missing reading.
+MISSING_WARN = 0.05
 
 
 class CLIError(Exception):
@@ -251,13 +261,13 @@ def _blocks(reader: LineReader, fh, size: int = 20000):
 def cmd_detect(a) -> int:
     if a.block < 2:      # 0 or less would read the whole file at once, 1 could not give a first spacing
         raise CLIError(f"--block: must be at least 2 samples, got {a.block}")
-    from .fdi import check_frozen
+    from .fdi import check_frozen, check_lost
     try:
-        frozen = check_frozen(a.frozen)
+        frozen, lost = check_frozen(a.frozen), check_lost(a.lost)
     except ValueError as e:
         raise CLIError(f"--{e}") from None
     obs, det = _detector(a)
-    det.frozen = frozen
+    det.frozen, det.lost = frozen, lost
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
     if a.output is None:
@@ -296,8 +306,21 @@ def cmd_detect(a) -> int:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    print(json.dumps({**state.summary(), **_named(det)}))
+    summ = state.summary()
+    print(json.dumps({**summ, **_named(det)}))
+    _warn_missing(summ)
     return 0
+
+
+def _warn_missing(summ) -> None:
+    """One warning line on stderr when more than :data:`MISSING_WARN` of the samples had a missing reading
+    (held at the sensor's last valid one): the decisions then rest on readings the record did not have."""
+    n, total = summ["samples_with_missing_readings"], summ["samples"]
+    if total and n > MISSING_WARN * total:
+        lost = f"lost sensor(s) {', '.join(summ['lost'])}" if summ["lost"] else "no sensor lost"
+        print(f"kkl-fdi: warning: {n} of {total} samples ({100 * n / total:.1f} %) have missing readings, held "
+              f"at the last valid reading ({lost}); the decisions rest on readings the record does not have",
+              file=sys.stderr)
 
 
 def _named(det) -> dict:
@@ -313,7 +336,8 @@ def _umask() -> int:
 
 def _detect_stream(a, obs, det) -> int:
     """Samples from standard input, one line at a time; one JSON line per alarm the moment it happens
-    (the rising edge of a detection, of each sensor's isolation, each sensor's first invalid reading),
+    (the rising edge of a detection, of each sensor's isolation, each sensor's first invalid reading, the
+    moment a sensor freezes or is lost),
     flushed at once; the summary at the end of the input, or when interrupted."""
     dt = obs.meta.get("dt")
     out = sys.stdout
@@ -354,10 +378,13 @@ def _detect_stream(a, obs, det) -> int:
             for i in np.flatnonzero(st.frozen):
                 if on.frozen_times.get(int(i) + 1) == t:
                     emit({"event": "frozen", "t": t, "sensor": int(i) + 1})
+            for i in np.flatnonzero(st.lost):
+                if on.lost_times.get(int(i) + 1) == t:
+                    emit({"event": "lost", "t": t, "sensor": int(i) + 1})
             if st.detected and not was_det:
                 over = st.g > det.cusum["h"] if det.cusum is not None else st.r > det.tau
                 emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(
-                    over | st.frozen | (st.invalid if st.invalid is not None else False))]})
+                    over | st.frozen | st.lost | (st.invalid if st.invalid is not None else False))]})
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
@@ -481,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--frozen", type=int, default=FROZEN_DEFAULT, help="a sensor whose reading repeats exactly this "
                    f"many times in a row is frozen: a fault of that sensor (default {FROZEN_DEFAULT}; 0: off; "
                    "sensors quantised more coarsely than their noise need more)")
+    d.add_argument("--lost", type=int, default=LOST_DEFAULT, help="a sensor whose reading is missing (empty or "
+                   f"nan) this many times in a row is lost: a fault of that sensor (default {LOST_DEFAULT}; 1: "
+                   "every missing reading; 0: off, missing readings are only held and counted)")
     d.set_defaults(fn=cmd_detect)
     s = sub.add_parser("simulate", help="write an input CSV for a Fig. 2 case or a fault specification")
     s.add_argument("--case", help="a Fig. 2 case: a, b, c, d or e")

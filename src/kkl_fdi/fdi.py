@@ -17,8 +17,9 @@ sample at a time, for a live stream).
 
 Bad readings (:func:`kkl_fdi.observer.screen`) never reach the filter: each is replaced by the last
 valid reading of its sensor. A *missing* reading (NaN, an empty field) is counted and held, not an
-alarm. An *invalid* one (±inf, or beyond :data:`kkl_fdi.observer.INVALID_ABS`) is a fault of that
-sensor: detected and isolated at once, at that time, whatever the thresholds.
+alarm, unless it is one of a long run (a lost sensor, below). An *invalid* one (±inf, or beyond
+:data:`kkl_fdi.observer.INVALID_ABS`) is a fault of that sensor: detected and isolated at once, at that
+time, whatever the thresholds.
 
 A *frozen* sensor (``Detector(..., frozen=N)``): a reading equal to the sensor's previous N − 1
 readings, exactly. Noise of any size makes that all but impossible for a live sensor, and a stuck
@@ -27,6 +28,13 @@ its residual may stay under every threshold: so it is a fault of that sensor, de
 at the N-th repeated reading, like an invalid one. Off by default (the book's numbers); on in
 ``kkl-fdi detect``. Sensors quantised more coarsely than their noise repeat readings by themselves:
 give them a larger N, or 0.
+
+A *lost* sensor (``Detector(..., lost=N)``): one whose reading is missing N times in a row (N ≥ 1; 1 makes
+every missing reading a fault). A held reading tells as little as a stuck one, and a record whose sensors
+are missing for most of it would otherwise end with "no fault" on data the detector could not use: so
+it is a fault of that sensor, detected and isolated at the N-th consecutive missing reading, and for
+as long as the run lasts, like a frozen one. Off by default (the book's numbers); on in ``kkl-fdi
+detect``. Shorter gaps stay held and counted (``samples_with_missing_readings``).
 """
 from __future__ import annotations
 
@@ -69,6 +77,8 @@ class FDIResult:
     g: np.ndarray | None = None            # (T, n_y): the CUSUM statistics (CUSUM detectors only)
     frozen: np.ndarray | None = None       # (T, n_y) bool: frozen readings, flagged (Detector(frozen=N))
     frozen_times: dict = field(default_factory=dict)
+    lost: np.ndarray | None = None         # (T, n_y) bool: lost sensors, flagged (Detector(lost=N))
+    lost_times: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
@@ -101,6 +111,27 @@ def check_frozen(n) -> int | None:
     return int(n) if n else None
 
 
+def check_lost(n) -> int | None:
+    """The missing-reading count N of ``Detector(lost=N)``, checked: a whole number ≥ 1, or 0 / None for
+    off (returned as None); ValueError names ``lost``."""
+    if n is not None and (int(n) != n or int(n) < 0):
+        raise ValueError(f"lost: need a whole number of readings ≥ 1 (or 0 for off), got {n}")
+    return int(n) if n else None
+
+
+def run_lengths(cond, run=None):
+    """(runs (T, n), run (n,)) for a condition ``cond`` (T, n) bool: how many samples in a row, up to and
+    including each one, the condition has held (0 where it does not). ``run`` (n,) is that count just
+    before this block (a stream goes on from it); the count at the end of the block is returned for the
+    next one."""
+    cond = np.asarray(cond, dtype=bool)
+    c = np.cumsum(cond, axis=0)
+    since = c - np.maximum.accumulate(np.where(cond, 0, c), axis=0)   # true samples since the last false one
+    carry = np.zeros(cond.shape[1]) if run is None else np.asarray(run, dtype=np.float64)
+    runs = since + np.where(np.cumsum(~cond, axis=0) == 0, carry, 0)
+    return runs, runs[-1].copy()
+
+
 def frozen_mask(y, n: int, last=None, run=None):
     """(frozen (T, n_y) bool, run (n_y,)) for readings y (T, n_y): a reading is frozen when it equals the
     sensor's previous ``n − 1`` readings exactly. ``last`` (n_y,) is the reading just before this block
@@ -109,12 +140,17 @@ def frozen_mask(y, n: int, last=None, run=None):
     y = np.asarray(y, dtype=np.float64)
     prev = np.concatenate([np.full((1, y.shape[1]), np.nan) if last is None else
                            np.asarray(last, dtype=np.float64)[None], y[:-1]])
-    eq = y == prev
-    c = np.cumsum(eq, axis=0)
-    since = c - np.maximum.accumulate(np.where(eq, 0, c), axis=0)      # equalities since the last change
-    carry = np.zeros(y.shape[1]) if run is None else np.asarray(run, dtype=np.float64)
-    runs = since + np.where(np.cumsum(~eq, axis=0) == 0, carry, 0)
-    return runs >= int(n) - 1, runs[-1].copy()
+    runs, run = run_lengths(y == prev, run)                              # equalities since the last change
+    return runs >= int(n) - 1, run
+
+
+def lost_mask(y, n: int, run=None):
+    """(lost (T, n_y) bool, run (n_y,)) for readings y (T, n_y): a sensor is lost at a reading that is
+    missing (NaN) together with its previous ``n − 1`` readings. ``run`` (n_y,) is the number of missing
+    readings in a row just before this block (a stream goes on from it); ``run`` at the end of the block
+    is returned for the next one."""
+    runs, run = run_lengths(np.isnan(np.asarray(y, dtype=np.float64)), run)
+    return runs >= int(n), run
 
 
 def _first(t, mask):
@@ -126,11 +162,13 @@ class Detector:
     """Residual evaluation for an observer with thresholds τ (per sensor) and r_Δ."""
 
     def __init__(self, obs, tau, r_delta: float, t_start: float = 1.0, cusum: dict | None = None,
-                 frozen: int | None = None):
+                 frozen: int | None = None, lost: int | None = None):
         """``cusum`` ({'mu', 'sd', 'drift', 'h'}) makes it a CUSUM detector on r_i (τ and r_Δ are then unused
-        and may be ``inf``). ``frozen=N`` flags a sensor whose reading repeats exactly N times in a row
-        (see the module's docstring); None or 0: off."""
+        and may be ``inf``). ``frozen=N`` flags a sensor whose reading repeats exactly N times in a row,
+        ``lost=N`` one whose reading is missing N times in a row (see the module's docstring); None or 0:
+        off."""
         self.frozen = check_frozen(frozen)
+        self.lost = check_lost(lost)
         self.cusum = None if cusum is None else check_cusum(cusum, obs.system.n_y)
         tau = np.broadcast_to(np.asarray(tau, dtype=np.float64), (obs.system.n_y,)).copy()
         if np.any(~(tau > 0)):
@@ -168,6 +206,7 @@ class Detector:
         res = self.process(state, t, y)
         res.detection_time, res.isolation_times = state.detection_time, dict(state.isolation_times)
         res.invalid_times, res.frozen_times = dict(state.invalid_times), dict(state.frozen_times)
+        res.lost_times = dict(state.lost_times)
         return res
 
     def state(self) -> StreamState:
@@ -206,7 +245,10 @@ class Detector:
         if self.frozen:
             frozen, state.frozen_run = frozen_mask(y, self.frozen, state.y_raw_last, state.frozen_run)
             state.y_raw_last = np.asarray(y, dtype=np.float64)[-1].copy()
-        flagged = invalid | frozen
+        lost = np.zeros_like(invalid)
+        if self.lost:
+            lost, state.lost_run = lost_mask(y, self.lost, state.lost_run)
+        flagged = invalid | frozen | lost
         design = obs.design
         if state.z is None:
             if dt is None:
@@ -244,6 +286,8 @@ class Detector:
                 state.invalid_times[i + 1] = float(t[np.argmax(invalid[:, i])])
             if i + 1 not in state.frozen_times and frozen[:, i].any():
                 state.frozen_times[i + 1] = float(t[np.argmax(frozen[:, i])])
+            if i + 1 not in state.lost_times and lost[:, i].any():
+                state.lost_times[i + 1] = float(t[np.argmax(lost[:, i])])
         state.z, state.y_last, state.r_last, state.t_last, state.dt = z[-1].copy(), y_used[-1].copy(), r[-1], t[-1], dt
         state.n_samples += t.size
         state.n_missing += int(missing.any(axis=-1).sum())
@@ -251,7 +295,8 @@ class Detector:
                          _first(t, det), {i + 1: _first(t, iso[:, i]) for i in range(r.shape[-1]) if iso[:, i].any()},
                          missing, invalid, {i + 1: _first(t, invalid[:, i]) for i in range(r.shape[-1])
                                             if invalid[:, i].any()}, x_hat, g, frozen,
-                         {i + 1: _first(t, frozen[:, i]) for i in range(r.shape[-1]) if frozen[:, i].any()})
+                         {i + 1: _first(t, frozen[:, i]) for i in range(r.shape[-1]) if frozen[:, i].any()},
+                         lost, {i + 1: _first(t, lost[:, i]) for i in range(r.shape[-1]) if lost[:, i].any()})
 
     # ------------------------------------------------------------------ online
     def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:
@@ -274,6 +319,8 @@ class StreamState:
     frozen_times: dict = field(default_factory=dict)
     y_raw_last: np.ndarray | None = None     # the last reading as read (the frozen-reading check)
     frozen_run: np.ndarray | None = None     # equal consecutive readings up to it, per sensor
+    lost_times: dict = field(default_factory=dict)
+    lost_run: np.ndarray | None = None       # missing readings in a row up to the last one, per sensor
     n_samples: int = 0
     n_missing: int = 0
 
@@ -291,6 +338,7 @@ class OnlineStep:
     invalid: np.ndarray | None = None   # (n_y,) bool: the sensors whose reading was invalid
     g: np.ndarray | None = None         # (n_y,): the CUSUM statistics (CUSUM detectors)
     frozen: np.ndarray | None = None    # (n_y,) bool: the sensors whose reading is frozen
+    lost: np.ndarray | None = None      # (n_y,) bool: the sensors that are lost (missing N times in a row)
 
 
 class OnlineDetector:
@@ -308,6 +356,8 @@ class OnlineDetector:
         self.frozen_times: dict[int, float] = {}
         self.y_raw_last = None
         self.frozen_run = None
+        self.lost_times: dict[int, float] = {}
+        self.lost_run = None
         self.n_samples = 0
         self.n_missing = 0
 
@@ -323,7 +373,13 @@ class OnlineDetector:
             frozen, self.y_raw_last = m[0], y_raw
             for i in np.flatnonzero(frozen):
                 self.frozen_times.setdefault(int(i) + 1, float(t_k))
-        inv_only, inv = inv, inv | frozen
+        lost = np.zeros(inv.shape, bool)
+        if self.det.lost:
+            m, self.lost_run = lost_mask(y_raw[None], self.det.lost, self.lost_run)
+            lost = m[0]
+            for i in np.flatnonzero(lost):
+                self.lost_times.setdefault(int(i) + 1, float(t_k))
+        inv_only, inv = inv, inv | frozen | lost
         missing = bool(self.obs.n_nan > n_before and miss.any())
         r = np.abs(y_used - y_hat)
         dr = np.zeros_like(r) if self.r_prev is None else np.abs(r - self.r_prev) / self.dt
@@ -348,7 +404,7 @@ class OnlineDetector:
         self.n_samples += 1
         self.n_missing += int(missing)
         return OnlineStep(r, dr, detected, isolated, missing, inv_only, self.g.copy() if c is not None else None,
-                          frozen)
+                          frozen, lost)
 
     def summary(self) -> dict:
         return _summary(self)
@@ -362,6 +418,7 @@ def _summary(s, n_missing: int | None = None, n_samples: int | None = None) -> d
             "isolated": {str(k): v for k, v in sorted(s.isolation_times.items())},
             "invalid": {str(k): v for k, v in sorted(s.invalid_times.items())},
             "frozen": {str(k): v for k, v in sorted(s.frozen_times.items())},
+            "lost": {str(k): v for k, v in sorted(s.lost_times.items())},
             "samples_with_missing_readings": s.n_missing if n_missing is None else n_missing,
             "samples": s.n_samples if n_samples is None else n_samples}
 
