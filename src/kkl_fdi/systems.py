@@ -113,13 +113,17 @@ class Kuramoto(System):
         return self._f(x, torch.sin, torch.cos, om.to(x), Am.to(x))
 
     def f_numpy(self, x: np.ndarray) -> np.ndarray:
-        return self._f(x, np.sin, np.cos, self.omega, self.A)
+        # np.einsum sums each row in one fixed order; the BLAS behind ``@`` may not (OpenBLAS on an AMD EPYC
+        # gave rows that differed in the last bit with the batch size), and a record must be the same
+        # whichever batch simulates it
+        return self._f(x, np.sin, np.cos, self.omega, self.A, lambda a, b: np.einsum("...j,jk->...k", a, b))
 
-    def _f(self, x, sin, cos, om, Am):
+    def _f(self, x, sin, cos, om, Am, mm=None):
+        mm = mm or (lambda a, b: a @ b)
         s, c = sin(x), cos(x)
         if self.form == "authors":
-            return om + (self.K / self.n_x) * (c * (s @ Am) - s * (c @ Am))
-        return om + s * (c @ Am.T) - c * (s @ Am.T)
+            return om + (self.K / self.n_x) * (c * mm(s, Am) - s * mm(c, Am))
+        return om + s * mm(c, Am.T) - c * mm(s, Am.T)
 
 
 def kuramoto(form: str = "authors", n: int = 10, measured=None, seed: int = 0, K: float | None = None,
