@@ -69,6 +69,31 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
         P = torch.as_tensor(np.broadcast_to(P0, (B, n_x, n_x)).copy(), **dd)
     Q = (q_inflation * (sigma_w * dt) ** 2 + jitter) * torch.eye(n_x, **dd)
     R = sigma_v ** 2 * torch.eye(n_y, **dd)
+    f = system.f_torch
+
+    def predict(X, h):
+        return rk4_step(f, X, h)
+
+    out = _filter(predict, lambda Xs: Xs[..., meas], x, P, Y, dts, Q, R, jitter)
+    del out["loglik"]
+    if squeeze:
+        out = {k: v[0] for k, v in out.items()}
+    return out
+
+
+def _filter(predict, measure, x, P, Y, dts, Q, R, jitter: float, keep: bool = True,
+            loglik: bool = False) -> dict:
+    """The additive-noise UKF over a batch (the scaled sigma points of the module docstring).
+
+    ``predict(X, δ)`` propagates states (N, n) over one step, ``measure(Xs)`` maps sigma points
+    (B, n_sig, n) to outputs (B, n_sig, n_y); ``x`` (B, n), ``P`` (B, n, n) the prior; ``Y`` (B, T, n_y);
+    ``Q`` (n, n) or (B, n, n), ``R`` (n_y, n_y). Returns numpy ``x_hat``, ``innovation``, ``S_diag``
+    (those three only when ``keep``) and, when ``loglik``, ``loglik`` (B, T): the Gaussian log-likelihood
+    of each innovation, −½(νᵀS⁻¹ν + ln det S + n_y ln 2π), 0 at k = 0.
+    """
+    dd = dict(dtype=Y.dtype, device=Y.device)
+    B, T, n_y = Y.shape
+    n_x = x.shape[-1]
     n_sig = 2 * n_x + 1
     lam = 0.0  # α = 1, κ = 0
     wm = torch.full((n_sig,), 1.0 / (2 * (n_x + lam)), **dd)
@@ -76,15 +101,16 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
     wc = wm.clone()
     wc[0] = wm[0] + 2.0  # + (1 − α² + β)
     scale = float(np.sqrt(n_x + lam))
-    f = system.f_torch
     eye = torch.eye(n_x, **dd)
+    log2pi = n_y * float(np.log(2 * np.pi))
 
-    x_hat = np.empty((B, len(t), n_x))
-    innov = np.zeros((B, len(t), n_y))
-    s_diag = np.zeros((B, len(t), n_y))
+    x_hat = np.empty((B, T, n_x)) if keep else None
+    innov = np.zeros((B, T, n_y)) if keep else None
+    s_diag = np.zeros((B, T, n_y)) if keep else None
+    ll = torch.zeros((B, T), **dd) if loglik else None
 
     def update(xp, Pp, yk, Xs):
-        Ys = Xs[..., meas]                                   # (B, n_sig, n_y)
+        Ys = measure(Xs)                                     # (B, n_sig, n_y)
         ym = torch.einsum("s,bsi->bi", wm, Ys)
         dY = Ys - ym[:, None]
         dX = Xs - xp[:, None]
@@ -94,7 +120,7 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
         nu = yk - ym
         xn = xp + torch.einsum("bij,bj->bi", K, nu)
         Pn = Pp - K @ S @ K.transpose(1, 2)
-        return xn, 0.5 * (Pn + Pn.transpose(1, 2)), nu, torch.diagonal(S, dim1=1, dim2=2)
+        return xn, 0.5 * (Pn + Pn.transpose(1, 2)), nu, S
 
     def sigma_points(xm, Pm):
         L = torch.linalg.cholesky(Pm + jitter * eye)
@@ -103,20 +129,114 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
 
     # k = 0: update the prior with the first sample (its innovation is not a residual)
     x, P, _, _ = update(x, P, Y[:, 0], sigma_points(x, P))
-    x_hat[:, 0] = x.cpu().numpy()
-    for k in range(1, len(t)):
+    if keep:
+        x_hat[:, 0] = x.cpu().numpy()
+    for k in range(1, T):
         Xs = sigma_points(x, P)
-        Xp = rk4_step(f, Xs.reshape(-1, n_x), float(dts[k - 1])).reshape(B, n_sig, n_x)
+        Xp = predict(Xs.reshape(-1, n_x), float(dts[k - 1])).reshape(B, n_sig, n_x)
         xp = torch.einsum("s,bsi->bi", wm, Xp)
         dX = Xp - xp[:, None]
         Pp = torch.einsum("s,bsi,bsj->bij", wc, dX, dX) + Q
         # re-draw sigma points around the prediction (includes Q in the spread)
         Xs2 = sigma_points(xp, Pp)
-        x, P, nu, sd = update(xp, Pp, Y[:, k], Xs2)
-        x_hat[:, k] = x.cpu().numpy()
-        innov[:, k] = nu.cpu().numpy()
-        s_diag[:, k] = sd.cpu().numpy()
-    out = {"x_hat": x_hat, "innovation": innov, "S_diag": s_diag}
-    if squeeze:
-        out = {k: v[0] for k, v in out.items()}
-    return out
+        x, P, nu, S = update(xp, Pp, Y[:, k], Xs2)
+        if loglik:
+            Ls = torch.linalg.cholesky(S)
+            w = torch.linalg.solve_triangular(Ls, nu[..., None], upper=False)[..., 0]
+            ll[:, k] = -0.5 * ((w * w).sum(-1) + 2 * torch.log(torch.diagonal(Ls, dim1=1, dim2=2)).sum(-1)
+                               + log2pi)
+        if keep:
+            x_hat[:, k] = x.cpu().numpy()
+            innov[:, k] = nu.cpu().numpy()
+            s_diag[:, k] = torch.diagonal(S, dim1=1, dim2=2).cpu().numpy()
+    return {"x_hat": x_hat, "innovation": innov, "S_diag": s_diag,
+            "loglik": ll.cpu().numpy() if loglik else None}
+
+
+def bias_bank(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, bias_rate: float = 0.05,
+              q_inflation: float = 1.0, start: int = 1, x0=None, x0_sd: float = 0.0, device=None,
+              jitter: float = 1e-10) -> dict:
+    """The true-model ceiling's residuals: a bank of n_y + 1 UKFs on each record ``y`` (B, T, n_y), and
+    the multi-hypothesis generalised likelihood ratio (GLR) of a bias on each sensor.
+
+    Filter 0 is the nominal UKF of :func:`ukf`. Filter i (1..n_y) carries the bias b_i of sensor i in
+    its state: y_k = h(x_k) + b_i e_i + v_k, with b_i a random walk of ``bias_rate`` (units of y per √s;
+    b_i(0) ~ N(0, bias_rate² · 1 s)), so it follows a bias that appears at any time and changes slowly.
+    With ℓ^j_k the Gaussian log-likelihood of filter j's innovation at step k, the log-likelihood ratio
+    of "sensor i is biased" against "no fault" is λ^i_k = ℓ^i_k − ℓ^0_k, and the statistic is its CUSUM
+    (Page 1954; the multiple-model GLR of Willsky & Jones 1976 with the onset left to the recursion):
+    g^i_k = max(0, g^i_{k−1} + λ^i_k) from sample ``start`` on (0 before). A fault is detected when some
+    g^i crosses its threshold, and the most likely hypothesis (the largest g^i) isolates.
+
+    The symmetry of a phase network: a common bias on every sensor equals a shift of every phase, so no
+    filter can tell it from no fault; a bias on one sensor is seen through the coupling only.
+
+    Initialisation: from ``x0`` (B, n_x), the records' initial states, with standard deviation ``x0_sd``
+    on every state (the ceiling's oracle start, :data:`kkl_fdi.benchmark.CEILING`), else as :func:`ukf`
+    does (measured states from the first sample, the others at the centre of the box).
+
+    Returns numpy ``glr`` (B, T, n_y) = g^i, ``llr`` (B, T, n_y) = λ^i, and ``loglik`` (B, T, n_y + 1).
+    """
+    if not sigma_v > 0:
+        raise ValueError(f"sigma_v: the UKF needs a measurement noise level > 0, got {sigma_v}")
+    if sigma_w < 0:
+        raise ValueError(f"sigma_w: must be ≥ 0, got {sigma_w}")
+    if not bias_rate > 0:
+        raise ValueError(f"bias_rate: must be > 0, got {bias_rate}")
+    if not q_inflation > 0:
+        raise ValueError(f"q_inflation: must be > 0, got {q_inflation}")
+    dts = time_steps(t)
+    dt = float(np.mean(dts))
+    y = np.asarray(y, dtype=np.float64)
+    n_x, n_y = system.n_x, system.n_y
+    if y.ndim != 3 or y.shape[-1] != n_y or y.shape[1] != len(t):
+        raise ValueError(f"y: expected shape (B, {len(t)}, {n_y}), got {y.shape}")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("y: contains NaN or inf")
+    if not 1 <= int(start) <= len(t):
+        raise ValueError(f"start: must lie in 1..{len(t)}, got {start}")
+    if x0 is not None and np.shape(x0) != (y.shape[0], n_x):
+        raise ValueError(f"x0: expected shape ({y.shape[0]}, {n_x}), got {np.shape(x0)}")
+    if not x0_sd >= 0:
+        raise ValueError(f"x0_sd: must be ≥ 0, got {x0_sd}")
+    dd = dict(dtype=torch.float64, device=default_device(device))
+    B, H = y.shape[0], n_y + 1
+    meas = list(system.measured)
+    Y = torch.as_tensor(y, **dd).repeat_interleave(H, dim=0)          # filter b·H + j: record b, hypothesis j
+    E = torch.zeros((H, n_y), **dd)
+    E[1:] = torch.eye(n_y, **dd)
+    E = E.repeat(B, 1)                                                 # (B·H, n_y): the sensor of the bias
+    lo, hi = system.box
+    x = torch.zeros((B * H, n_x + 1), **dd)
+    if x0 is None:
+        x[:, :n_x] = 0.5 * (lo + hi)
+        x[:, meas] = Y[:, 0]
+        p = torch.full((n_x + 1,), (hi - lo) ** 2 / 12.0, **dd)
+        p[meas] = sigma_v ** 2
+    else:
+        x[:, :n_x] = torch.as_tensor(np.asarray(x0, dtype=np.float64), **dd).repeat_interleave(H, dim=0)
+        p = torch.full((n_x + 1,), x0_sd ** 2 + jitter, **dd)
+    q = torch.full((n_x + 1,), q_inflation * (sigma_w * dt) ** 2 + jitter, **dd)
+    ps, qs = p.repeat(B * H, 1), q.repeat(B * H, 1)
+    biased = E.any(-1)
+    ps[:, n_x] = torch.where(biased, bias_rate ** 2 * 1.0, 0.0)
+    qs[:, n_x] = torch.where(biased, bias_rate ** 2 * dt, 0.0) + jitter
+    P, Q = torch.diag_embed(ps), torch.diag_embed(qs)
+    R = sigma_v ** 2 * torch.eye(n_y, **dd)
+    f = system.f_torch
+
+    def predict(X, h):
+        return torch.cat([rk4_step(f, X[:, :n_x], h), X[:, n_x:]], 1)
+
+    E_sig = E[:, None, :]
+
+    def measure(Xs):
+        return Xs[..., meas] + Xs[..., n_x:] * E_sig
+
+    ll = _filter(predict, measure, x, P, Y, dts, Q, R, jitter, keep=False, loglik=True)["loglik"]
+    ll = ll.reshape(B, H, len(t)).transpose(0, 2, 1)                   # (B, T, H)
+    lam = ll[..., 1:] - ll[..., :1]
+    g = np.zeros_like(lam)
+    from .utils import lindley
+    g[:, start:] = np.moveaxis(lindley(np.moveaxis(lam[:, start:], 1, 0), 0.0), 0, 1)
+    return {"glr": g, "llr": lam, "loglik": ll}
