@@ -29,6 +29,7 @@ parts:
           - file: notebooks/08_bank
           - file: notebooks/09_benchmark_sigma_0.02
           - file: notebooks/09_benchmark_sigma_0.01
+          - file: notebooks/09_benchmark_ceiling
           - file: notebooks/10_long_horizon
           - file: notebooks/11_limit
       - file: book/systems

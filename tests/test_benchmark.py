@@ -112,6 +112,100 @@ def test_ukf_rejects_bad_input():
         ukf(s, t, np.zeros((5, 4)))
 
 
+def test_the_ukf_log_likelihood_is_that_of_its_innovations():
+    """_filter's log-likelihood is −½(νᵀS⁻¹ν + ln det S + n ln 2π) of the innovation it returns: checked on
+    a system with one sensor, where S is its own diagonal."""
+    import torch
+
+    from kkl_fdi.simulate import rk4_step
+    from kkl_fdi.ukf import _filter
+    s = kuramoto("random", n=3, measured=[1], seed=2)
+    rng = np.random.default_rng(0)
+    T, dt = 200, 0.01
+    Y = torch.as_tensor(0.1 * rng.standard_normal((2, T, 1)))
+    x, P = torch.zeros((2, 3), dtype=torch.float64), torch.eye(3, dtype=torch.float64).expand(2, 3, 3).clone()
+    out = _filter(lambda X, h: rk4_step(s.f_torch, X, h), lambda Xs: Xs[..., [0]], x, P, Y, np.full(T - 1, dt),
+                  1e-6 * torch.eye(3, dtype=torch.float64), 1e-2 * torch.eye(1, dtype=torch.float64), 1e-10,
+                  loglik=True)
+    nu, S = out["innovation"][..., 0], out["S_diag"][..., 0]
+    want = -0.5 * (nu[:, 1:] ** 2 / S[:, 1:] + np.log(S[:, 1:]) + np.log(2 * np.pi))
+    assert np.allclose(out["loglik"][:, 1:], want) and np.all(out["loglik"][:, 0] == 0)
+
+
+def test_a_common_shift_of_every_phase_leaves_the_network_unchanged():
+    """The ceiling's symmetry: f(x + c·1) = f(x), so a common bias on every sensor equals a shift of every
+    phase, which no filter can tell from no fault."""
+    s = kuramoto()
+    x = np.random.default_rng(1).uniform(-2, 2, (7, s.n_x))
+    assert np.allclose(s.f(x + 0.7), s.f(x)) and not np.allclose(s.f(x + 0.7 * np.eye(s.n_x)[0]), s.f(x))
+
+
+def test_the_ceiling_isolates_a_bias_on_each_sensor_it_is_given():
+    from kkl_fdi.scenario import simulate_case
+    from kkl_fdi.ukf import bias_bank
+    s = kuramoto()
+    for k in (2, 5):
+        sim = simulate_case(s, [{"kind": "bias", "sensor": k, "onset": 4.0, "magnitude": 0.5}], sigma=0.02,
+                            seed=k, t_end=8.0, dt=PAPER_DT)
+        t = sim["t"]
+        g = bias_bank(s, t, sim["y"][None], start=int(np.argmax(t >= 1.0)), x0=sim["x"][None, 0],
+                      **bm.CEILING)["glr"][0]
+        before, after = g[(t >= 1.0) & (t < 4.0)].max(0), g[t >= 7.0].mean(0)
+        assert int(np.argmax(after)) + 1 == k, (k, after)
+        assert after[k - 1] > 5 * before.max(), (k, before, after)
+    with pytest.raises(ValueError, match="bias_rate"):
+        bias_bank(s, t, sim["y"][None], bias_rate=0.0)
+    with pytest.raises(ValueError, match="start"):
+        bias_bank(s, t, sim["y"][None], start=0)
+    with pytest.raises(ValueError, match="x0"):
+        bias_bank(s, t, sim["y"][None], x0=np.zeros((2, s.n_x)))
+    with pytest.raises(ValueError, match="x0"):
+        bm.sources({}, s, t, sim["y"][None], bm.BenchmarkSpec(), {"glr_bank"})
+
+
+def test_the_ceiling_keeps_its_calibrated_false_alarm_rate_and_runs_only_on_request():
+    """Each threshold is the largest statistic of its sensor on n_calib fault-free runs, so a new
+    fault-free run exceeds it with probability 1/(n_calib + 1): about 4.8 of the 20 × 5 (run, sensor)
+    pairs below. The count spreads widely, since each sensor's 20 runs share one threshold (with these
+    records it is 16, sensor 1's calibration maximum being low); more than 20 fails, as a threshold that
+    is not the calibrated one would. A bias is detected and isolated."""
+    s = kuramoto()
+    spec = bm.BenchmarkSpec(sigma=0.02, n_seeds=1, n_fault_free=20, n_calib=20, kinds=["bias"],
+                            magnitudes={"bias": [1.0]}, sensors=[3], t_end=8.0, onset_range=(4.0, 4.0),
+                            window=3.0, multipliers=[1.0], methods=["ceiling"])
+    cal = bm.calibrate_run(s, {}, spec, PAPER_DT)["calibration"]
+    rows = bm.scenarios(spec, s.n_y)
+    t, y, x = bm.simulate_records(s, spec, rows, PAPER_DT, stream=2, n_total=len(rows))
+    g = bm.sources({}, s, t, y, spec, {"glr_bank"}, x0=x[:, 0])["glr_bank"]
+    free = (rows["kind"] == "none").to_numpy()
+    over = g[free][:, t >= spec.t_start].max(1) > cal["ceiling"]["D"]["h"]
+    assert over.sum() <= 20, over.sum()
+    dec = bm.evaluate_method(g, g, cal["ceiling"]["D"]["h"], cal["ceiling"]["I"]["h"], t, rows, spec)
+    faulty = dec[~free[dec["run"]]]
+    assert faulty["detected"].all() and (faulty["isolated"] == 3).all()
+    assert "ceiling" in bm.METHODS and "ceiling" not in bm.available_methods({"paper": None})
+    assert "ceiling" not in bm.BenchmarkSpec().methods
+
+
+def test_against_ceiling_counts_a_miss_as_never():
+    assert bm.time_to_detection([0.1, 0.2, np.nan], [True, True, False]) == pytest.approx(0.2)
+    assert bm.time_to_detection([0.1, np.nan, np.nan], [True, False, False]) == np.inf
+    rows = []
+    for m, delays in (("kkl", [0.5, 0.6, None, None]), ("ukf-cusum", [0.2, 0.3, 0.4, None]),
+                      ("ceiling", [0.1, 0.1, 0.2, 0.2])):
+        for r, d in enumerate(delays):
+            rows.append({"method": m, "multiplier": 1.0, "kind": "bias", "run": r, "detected": d is not None,
+                         "delay": np.nan if d is None else d})
+        rows.append({"method": m, "multiplier": 1.0, "kind": "drift", "run": 9, "detected": False, "delay": np.nan})
+    tab = bm.against_ceiling(pd.DataFrame(rows), "kkl").set_index("kind")
+    assert tab.loc["bias", "ceiling method"] == "ceiling"
+    assert tab.loc["bias", "ceiling time to detection"] == pytest.approx(0.15)
+    assert tab.loc["bias", "kkl time to detection"] == np.inf and tab.loc["bias", "within"] is False
+    assert tab.loc["drift", "within"] is None                       # the ceiling misses it too: no verdict
+    with pytest.raises(ValueError, match="kkl"):
+        bm.against_ceiling(pd.DataFrame(rows), "nope")
+
+
 # ------------------------------------------------------------------------------ bank
 def test_bank_isolates_a_large_step_on_each_sensor():
     from kkl_fdi.bank import bank_residuals, train_bank

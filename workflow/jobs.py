@@ -188,7 +188,8 @@ def job_table(profile=None) -> dict:
         add(job, where)
     for job, where in longrun_jobs(ART, prof, benches[0]):
         add(job, where)
-    for job, where in limit_jobs(ART, prof, benches[0]):
+    ceiling = [b for b in benches if "ceiling" in ((b.get("parameters") or {}).get("methods") or [])]
+    for job, where in limit_jobs(ART, prof, benches[0], ceiling[0] if ceiling else None):
         add(job, where)
     for k, ch in enumerate(_read_runs("systems.yml")):
         where = f"systems.yml entry {k + 1} ({ch['name']})"
@@ -313,7 +314,9 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         label = merged["label"]
         B = f"{A}/benchmark/{label}"
         bp = {k: merged[k] for k in BENCH_KEYS}
-        models = obs + bank
+        # a run that names its methods waits only for the observers they need (the ceiling's run needs no bank)
+        uses_bank = not merged["methods"] or any(m.startswith("bank") for m in merged["methods"])
+        models = obs + (bank if uses_bank else [])
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
                   params=bp, reads=setup + models, writes=[f"{B}/calibration.json"],
                   records=int(merged["n_calib"])), where
@@ -331,7 +334,7 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         yield Job(name=f"bench_{tag}_{label}_gather", kind="bench_gather", chain=chain, artifacts=A,
                   params={**bp, "n_jobs": n_jobs}, reads=[f"{B}/calibration.json"] + chunks,
                   writes=gathered), where
-        yield nb("09_benchmark", name, params, title, setup + obs + bank + gathered, []), where
+        yield nb("09_benchmark", name, params, title, setup + models + gathered, []), where
 
 
 def longrun_jobs(A: str, prof: dict, bench: dict):
@@ -370,10 +373,11 @@ def longrun_jobs(A: str, prof: dict, bench: dict):
               reads=setup + obs + short + parts + gathered, writes=[]), where
 
 
-def limit_jobs(A: str, prof: dict, bench: dict):
+def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None):
     """The limit study of the main chain (notebook 11): one job for the signatures, gains, effective noise
     and ideal delays of every residual generator, and the page, which sets them beside the delays the
-    first benchmark run measured."""
+    first benchmark run measured, and sets the best KKL method beside the true-model ceiling of the run
+    ``ceiling`` (the benchmark entry whose methods have it; None: the page leaves the ceiling out)."""
     from kkl_fdi.design import variants_for
     where = "main chain: 11_limit"
     system = _system_of(_merge(prof, "01_model", {}))
@@ -383,9 +387,10 @@ def limit_jobs(A: str, prof: dict, bench: dict):
     yield Job(name="limit_main", kind="limit", chain="main", artifacts=A,
               params={k: p11[k] for k in LIMIT_KEYS}, reads=[f"{A}/setup.json"] + obs, writes=files), where
     label = bench["parameters"]["label"]
-    gathered = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
+    c_label = ceiling["parameters"]["label"] if ceiling else None
+    gathered = [f"{A}/benchmark/{b}{ext}" for b in (label, c_label) if b for ext in ("_decisions.csv.gz", ".json")]
     yield Job(name="11_limit", kind="notebook", chain="main", artifacts=A, notebook="11_limit",
-              params=_merge(prof, "11_limit", {"bench_label": label}), title=None,
+              params=_merge(prof, "11_limit", {"bench_label": label, "ceiling_label": c_label}), title=None,
               reads=[f"{A}/setup.json"] + obs + files + gathered, writes=[]), where
 
 
@@ -484,8 +489,8 @@ def estimate_seconds(job: Job) -> float:
         return 5 + 0.08 * p["epochs"] * 50 * p["hidden"] / 250
     if job.kind == "train_bank":
         return 5 + 0.015 * p["epochs"] * p["max_samples"] / 1000 * p["hidden"] / 250
-    if job.kind in ("bench_calib", "bench_chunk"):
-        return 3 + 0.13 * job.records
+    if job.kind in ("bench_calib", "bench_chunk"):      # the ceiling's bank of filters: about 0.3 s a record
+        return 3 + (0.13 + (0.3 if "ceiling" in (p.get("methods") or []) else 0.0)) * job.records
     if job.kind == "long_part":            # records = samples: simulation and detection, ~10 µs each
         return 3 + 1e-5 * job.records
     if job.kind == "limit":

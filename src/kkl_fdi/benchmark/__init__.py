@@ -3,10 +3,11 @@ way and is scored by the same metrics.
 
 * :mod:`~kkl_fdi.benchmark.grid` — the records: the scenario grid, seeds, chunks, the simulation
   of a set of records, the scenario classes;
-* :mod:`~kkl_fdi.benchmark.rules` — residual sources (KKL observers, the UKF, the bank) and decision
+* :mod:`~kkl_fdi.benchmark.rules` — residual sources (KKL observers, the UKF, the bank, the ceiling) and decision
   rules (threshold, CUSUM), their calibration, and the decisions of one method on a set of records;
 * :mod:`~kkl_fdi.benchmark.runs` — running it: calibration, chunks, gathering, saved results;
-* :mod:`~kkl_fdi.benchmark.report` — summaries, curves, goals, operating points, confusion matrices.
+* :mod:`~kkl_fdi.benchmark.report` — summaries, curves, goals, operating points, confusion matrices,
+  the comparison with the ceiling.
 
 The names below are those modules' public names, so ``from kkl_fdi import benchmark as bm`` reaches
 all of them.
@@ -32,6 +33,8 @@ from .grid import (  # noqa: F401
 )
 from .report import (  # noqa: F401
     GOALS,
+    MODEL_BASED,
+    against_ceiling,
     best_method,
     confusion_grid,
     confusion_matrix,
@@ -41,12 +44,15 @@ from .report import (  # noqa: F401
     operating_points,
     shortfalls,
     summarize,
+    time_to_detection,
     wilson,
     with_classes,
 )
 from .rules import (  # noqa: F401
+    CEILING,
     METHOD_LABELS,
     METHODS,
+    ON_REQUEST,
     alarm_episodes,
     available_methods,
     calibrate,

@@ -16,7 +16,7 @@ import pandas as pd
 from ..data import lhs
 from ..faults import KINDS, PAPER_KINDS, Fault
 from ..scenario import simulate_batch
-from .rules import METHODS, available_methods
+from .rules import METHODS, ON_REQUEST, available_methods
 
 DEFAULT_MAGNITUDES = {"failure": [1.0], "bias": [0.1, 0.5, 1.0], "sigmoid": [0.1, 0.5, 1.0],
                       "noise": [0.1, 0.5, 1.0], "sinusoid": [0.5, 1.0, 5.0],
@@ -53,7 +53,7 @@ class BenchmarkSpec:
     cusum_drift: float = 1.0
     multipliers: list = field(default_factory=lambda: [0.5, 0.7, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.35, 1.5,
                                                          1.75, 2.0, 2.5, 3.0, 5.0, 10.0])
-    methods: list = field(default_factory=lambda: list(METHODS))
+    methods: list = field(default_factory=lambda: [m for m in METHODS if m not in ON_REQUEST])
     seed: int = 0
     chunk: int = 200                    # records evaluated at once (memory)
 

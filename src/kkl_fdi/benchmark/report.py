@@ -191,3 +191,44 @@ def confusion_grid(dec: pd.DataFrame, methods, n_y: int, plot, ncol: int = 4):
         ax.axis("off")
     fig.tight_layout()
     return fig
+
+
+#: The methods that know the true model (the UKFs); the others learn it (KKL observers).
+MODEL_BASED = ("ukf", "ukf-cusum", "ceiling")
+
+
+def time_to_detection(delays, detected) -> float:
+    """The median time to detection with a missed fault counted as never detected (+∞): finite only when
+    at least half of the faults are detected, so a method that catches a few faults quickly is not
+    credited with a short delay."""
+    d = np.where(np.asarray(detected, bool), np.asarray(delays, dtype=np.float64), np.inf)
+    return float(np.median(d)) if d.size else np.nan
+
+
+def against_ceiling(dec: pd.DataFrame, kkl: str, multiplier: float = 1.0, factor: float = 2.0) -> pd.DataFrame:
+    """Per fault kind: the KKL method ``kkl`` against the ceiling, the best method that knows the true model
+    (:data:`MODEL_BASED`: the one with the shortest :func:`time_to_detection` of that kind), on the same
+    records at one threshold multiplier. Columns: detection rates, median delays of the detected faults,
+    times to detection (misses as never), their ratio, and ``within`` (the KKL method's time is at most
+    ``factor`` × the ceiling's; False when the KKL method's is infinite and the ceiling's is not)."""
+    d = dec[(dec["multiplier"] == multiplier) & (dec["kind"] != "none")]
+    methods = set(d["method"])
+    if kkl not in methods:
+        raise ValueError(f"kkl: method {kkl!r} is not in the decisions ({sorted(methods)})")
+    ref = [m for m in MODEL_BASED if m in methods]
+    if not ref:
+        raise ValueError(f"dec: no method that knows the true model ({MODEL_BASED}) is in the decisions")
+    rows = []
+    for kind, g in d.groupby("kind", sort=False):
+        ttd = {m: time_to_detection(x["delay"], x["detected"]) for m, x in g.groupby("method")}
+        best = min(ref, key=lambda m: (ttd[m], m))
+        k, c = g[g["method"] == kkl], g[g["method"] == best]
+        tk, tc = ttd[kkl], ttd[best]
+        ratio = tk / tc if np.isfinite(tk) and np.isfinite(tc) and tc > 0 else (
+            np.inf if np.isfinite(tc) else np.nan)
+        rows.append({"kind": kind, "runs": len(k), "ceiling method": best,
+                     "kkl detection": k["detected"].mean(), "ceiling detection": c["detected"].mean(),
+                     "kkl delay (detected)": k["delay"].median(), "ceiling delay (detected)": c["delay"].median(),
+                     "kkl time to detection": tk, "ceiling time to detection": tc, "ratio": ratio,
+                     "within": bool(np.isfinite(tc) and tk <= factor * tc) if np.isfinite(tc) else None})
+    return pd.DataFrame(rows)

@@ -8,7 +8,10 @@
 * ``nu_ukf`` — |ν_i|, the innovation of an unscented Kalman filter that knows the true model
   (:mod:`kkl_fdi.ukf`);
 * ``s_bank`` — s_i = |y_i − ŷ_i^{(i)}|, sensor i against its prediction by the KKL observer trained
-  without it (:mod:`kkl_fdi.bank`).
+  without it (:mod:`kkl_fdi.bank`);
+* ``glr_bank`` — the true-model ceiling: g_i, the CUSUM of the log-likelihood ratio of "sensor i is
+  biased" against "no fault" from a bank of bias-augmented UKFs (:func:`kkl_fdi.ukf.bias_bank`, with
+  the settings :data:`CEILING`). It is already a sequential test, so its rule is a threshold.
 
 **Decision rules.** ``threshold``: alarm when a statistic exceeds its per-sensor threshold.
 ``cusum``: the one-sided CUSUM g_k = max(0, g_{k−1} + (u_k − μ)/s − ν) of the statistic u, with μ and s
@@ -45,7 +48,22 @@ METHODS = {
     "ukf-cusum": ("nu_ukf", "nu_ukf", "cusum"),
     "bank": ("s_bank", "s_bank", "threshold"),
     "bank-cusum": ("s_bank", "s_bank", "cusum"),
+    "ceiling": ("glr_bank", "glr_bank", "threshold"),
 }
+
+#: Methods a benchmark runs only when its ``methods`` name them: the ceiling costs about six UKFs per
+#: record, so the book runs it on a run of its own (notebooks/benchmark_runs.yml).
+ON_REQUEST = ("ceiling",)
+
+#: The ceiling's filters (:func:`kkl_fdi.ukf.bias_bank`). The ceiling is a bound: it knows the true model,
+#: the noise levels and, unlike any real detector, the record's initial state to within ``x0_sd`` rad, so
+#: its filters have converged when the test starts. Measured at σ = 0.02 on the benchmark's records, the
+#: alternatives mislead the likelihood-ratio test: started from the box's prior with the true process
+#: noise, the UKF is overconfident while it converges (normalised innovations averaging 2 to 6 over
+#: seconds 1 to 5 on some records); with 1000 × that noise it stays consistent, but the bias filters then
+#: out-fit it on fault-free runs (CUSUMs of several hundred). ``bias_rate``: each bias is a random walk of
+#: 0.05 per √s, so a bias of 0.1 is learned within seconds.
+CEILING = {"q_inflation": 1.0, "bias_rate": 0.05, "x0_sd": 0.02}
 
 
 #: What each method is, for tables.
@@ -59,11 +77,13 @@ METHOD_LABELS = {
     "ukf-cusum": "UKF (true model), CUSUM on |ν_i|",
     "bank": "bank of KKL observers, threshold on s_i",
     "bank-cusum": "bank of KKL observers, CUSUM on s_i",
+    "ceiling": "ceiling: bias-augmented UKF bank (true model), multi-hypothesis GLR",
 }
 
 
-def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device=None) -> dict:
-    """The residual sources named in ``needed`` for records y (B, T, n_y), as float32 arrays."""
+def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device=None, x0=None) -> dict:
+    """The residual sources named in ``needed`` for records y (B, T, n_y), as float32 arrays. ``x0``
+    (B, n_x): the records' true initial states, which only the ceiling (``glr_bank``) is given."""
     out = {}
     dt = float(t[1] - t[0])
     for v in ("paper", "geometry"):
@@ -79,6 +99,13 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
     if "s_bank" in needed:
         from ..bank import bank_residuals
         out["s_bank"] = bank_residuals(models["bank"], system, t, y).astype(np.float32)
+    if "glr_bank" in needed:
+        from ..ukf import bias_bank
+        if x0 is None:
+            raise ValueError("x0: the ceiling (glr_bank) needs the records' true initial states")
+        start = max(1, int(np.argmax(t >= spec.t_start - 1e-12)))
+        out["glr_bank"] = bias_bank(system, t, y, sigma_w=spec.sigma, sigma_v=spec.sigma, start=start, x0=x0,
+                                    device=device, **CEILING)["glr"].astype(np.float32)
     return out
 
 
@@ -156,15 +183,17 @@ def _needed(methods) -> set:
 
 
 def _model_of(source: str) -> str | None:
-    """The entry of ``models`` a residual source needs (None: the UKF, which needs only the system)."""
-    if source == "nu_ukf":
+    """The entry of ``models`` a residual source needs (None: the UKFs, which need only the system)."""
+    if source in ("nu_ukf", "glr_bank"):
         return None
     return "bank" if source == "s_bank" else source.split("_", 1)[1]
 
 
 def available_methods(models: dict) -> list:
-    """The methods whose residual sources the given ``models`` can produce."""
-    return [m for m in METHODS if all(_model_of(s) in (None, *models) for s in METHODS[m][:2])]
+    """The methods whose residual sources the given ``models`` can produce, but those run only on request
+    (:data:`ON_REQUEST`)."""
+    return [m for m in METHODS if m not in ON_REQUEST
+            and all(_model_of(s) in (None, *models) for s in METHODS[m][:2])]
 
 
 def calibrate(src: dict, methods, t, spec: BenchmarkSpec) -> dict:

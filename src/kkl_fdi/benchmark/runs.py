@@ -21,9 +21,9 @@ def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
     timing, timing_src = {"simulate": 0.0, "residuals": 0.0, "decide": 0.0}, {}
     t0 = time.perf_counter()
     rows = calibration_rows(spec)
-    t, y, _ = simulate_records(system, spec, rows, dt, stream=1, n_total=spec.n_calib, device=dev)
+    t, y, x = simulate_records(system, spec, rows, dt, stream=1, n_total=spec.n_calib, device=dev)
     timing["simulate"] += time.perf_counter() - t0
-    src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
+    src = _timed_sources(models, system, t, y, spec, need, dev, timing_src, x[:, 0])
     timing["residuals"] = sum(timing_src.values())
     timing["sources"] = timing_src
     timing["n_records"] = int(spec.n_calib)
@@ -45,9 +45,9 @@ def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dic
     n_t = 0
     for part in batches:
         t0 = time.perf_counter()
-        t, y, _ = simulate_records(system, spec, part, dt, stream=2, n_total=n_total, device=dev)
+        t, y, x = simulate_records(system, spec, part, dt, stream=2, n_total=n_total, device=dev)
         timing["simulate"] += time.perf_counter() - t0
-        src = _timed_sources(models, system, t, y, spec, need, dev, timing_src)
+        src = _timed_sources(models, system, t, y, spec, need, dev, timing_src, x[:, 0])
         start = int(np.argmax(t >= spec.t_start - 1e-12))
         n_t = len(t)
         t0 = time.perf_counter()
@@ -103,13 +103,13 @@ def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
     return gather(spec, system.n_y, cal, parts, dt)
 
 
-def _timed_sources(models, system, t, y, spec, need, dev, timing_src):
+def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None):
     out = {}
     for s in sorted(need):
         if s in out:
             continue
         t0 = time.perf_counter()
-        got = sources(models, system, t, y, spec, {s}, device=dev)
+        got = sources(models, system, t, y, spec, {s}, device=dev, x0=x0)
         el = time.perf_counter() - t0
         key = s.split("_", 1)[1] if s.startswith(("r_", "dr_")) else s
         timing_src[key] = timing_src.get(key, 0.0) + el
