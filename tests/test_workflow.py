@@ -92,10 +92,12 @@ def test_tiny_build_makes_every_page_and_artefact(repo):
         assert (repo / "_build/html" / f"{page}.html").exists(), page
     import pandas as pd
 
-    from kkl_fdi.benchmark import METHODS
+    from kkl_fdi.benchmark import METHODS, ON_REQUEST
     dec = pd.read_csv(repo / J.ART / "benchmark" / "sigma_0.02_decisions.csv.gz")
-    assert set(dec["method"]) == set(METHODS)                     # every method ran, on the same records
+    assert set(dec["method"]) == set(METHODS) - set(ON_REQUEST)   # every method ran, on the same records
     assert dec.groupby("method")["run"].nunique().nunique() == 1
+    ceil = pd.read_csv(repo / J.ART / "benchmark" / "ceiling_decisions.csv.gz")   # the ceiling's own run
+    assert "ceiling" in set(ceil["method"]) and ceil.groupby("method")["run"].nunique().nunique() == 1
     for chain, variants in (("kuramoto6", {"paper", "geometry"}), ("rossler", {"paper"})):
         obs = repo / J.ART / "systems" / chain / "observers"
         assert {p.name for p in obs.iterdir() if (p / "weights.pt").exists()} == variants
