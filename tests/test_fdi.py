@@ -713,7 +713,7 @@ def _lost_record(obs, tmp_path, n_lost=2000):
 
 def test_cli_flags_a_record_it_could_not_use(model, tmp_path, capsys, monkeypatch):
     """The silent "no fault": sensors all missing for most of a record. kkl-fdi detect finds them lost by
-    default (the file and the stream alike) and warns on stderr; --lost 0 gives the old, silent decision
+    default (the file and the stream alike) and warns on stderr (both too); --lost 0 gives the old, silent decision
     but still the warning; a bad --lost is refused before the model is read."""
     import sys
 
@@ -746,13 +746,17 @@ def test_cli_flags_a_record_it_could_not_use(model, tmp_path, capsys, monkeypatc
     # the stream: one "lost" event per sensor when it is lost, and the summary of the file
     monkeypatch.setattr(sys, "stdin", io.StringIO(bad.read_text()))
     assert main(["detect", "-", "--model", str(path), "--method", "paper"]) == 0
-    events = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    cap = capsys.readouterr()
+    events = [json.loads(x) for x in cap.out.splitlines()]
+    assert cap.err.startswith("kkl-fdi: warning: ") and cap.err.count("\n") == 1      # the stream warns too
     assert [e for e in events if e["event"] == "lost"] == [{"event": "lost", "t": at, "sensor": i} for i in range(1, 6)]
     assert {k: v for k, v in events[-1].items() if k != "event"} == got
     assert main(["detect", str(bad), "-o", str(tmp_path / "n.csv"), "--model", str(tmp_path / "none"),
                  "--lost", "-1"]) == 2                              # refused before the (missing) model is read
     err = capsys.readouterr().err
     assert err.startswith("kkl-fdi: error: --lost:") and err.count("\n") == 1 and not (tmp_path / "n.csv").exists()
+
+
 def test_noisy_twins_and_false_alarm_fractions():
     """The twins share the dataset's initial conditions and grid and differ only by the noise seed; the
     false-alarm fractions count runs with any crossing and samples over the threshold."""

@@ -18,7 +18,7 @@ prints one JSON object ``{"detected_at": s|null, "isolated": {"<sensor>": s, …
 "frozen": {…}, "lost": {…}, "samples_with_missing_readings": n, "samples": n, "method": …,
 "thresholds": …, "threshold_values": {…}}``;
 with ``-`` it prints one JSON line per alarm as it happens, and the summary at the end of the input
-(or when interrupted). A file with missing readings in more than :data:`MISSING_WARN` of its samples
+(or when interrupted). A file or a stream with missing readings in more than :data:`MISSING_WARN` of its samples
 also gets one warning line on stderr (``kkl-fdi: warning: …``), whatever the decision. Errors are one
 line on stderr and exit status 2; nothing is written to OUTPUT on error.
 """
@@ -389,6 +389,8 @@ def _detect_stream(a, obs, det) -> int:
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
         emit({"event": "summary", **(on.summary() if on else {"samples": 0}), **_named(det)})
+        if on:
+            _warn_missing(on.summary())
         return 0
     except KeyboardInterrupt:
         _final(emit, on, "interrupted", det)
