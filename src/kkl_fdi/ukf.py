@@ -33,23 +33,13 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
     (variance σ_v²), unmeasured states at the centre of the initial-condition box with the box's
     uniform variance (hi − lo)²/12.
     """
-    if not sigma_v > 0:
-        raise ValueError(f"sigma_v: the UKF needs a measurement noise level > 0, got {sigma_v}")
-    if sigma_w < 0:
-        raise ValueError(f"sigma_w: must be ≥ 0, got {sigma_w}")
-    if not q_inflation > 0:
-        raise ValueError(f"q_inflation: must be > 0, got {q_inflation}")
-    dts = time_steps(t)
-    dt = float(np.mean(dts))
     y = np.asarray(y, dtype=np.float64)
     squeeze = y.ndim == 2
     if squeeze:
         y = y[None]
+    dts, y = _checked(system, t, y, sigma_w, sigma_v, q_inflation)
+    dt = float(np.mean(dts))
     n_x, n_y = system.n_x, system.n_y
-    if y.ndim != 3 or y.shape[-1] != n_y or y.shape[1] != len(t):
-        raise ValueError(f"y: expected shape (B, {len(t)}, {n_y}), got {y.shape}")
-    if not np.all(np.isfinite(y)):
-        raise ValueError("y: contains NaN or inf")
     dev = default_device(device)
     dd = dict(dtype=torch.float64, device=dev)
     B = y.shape[0]
@@ -79,6 +69,24 @@ def ukf(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, x0=None, P0=
     if squeeze:
         out = {k: v[0] for k, v in out.items()}
     return out
+
+
+def _checked(system, t, y, sigma_w, sigma_v, q_inflation):
+    """(time steps, y as float64 (B, T, n_y)) after the checks both filters make; ValueError names the
+    parameter."""
+    if not sigma_v > 0:
+        raise ValueError(f"sigma_v: the UKF needs a measurement noise level > 0, got {sigma_v}")
+    if sigma_w < 0:
+        raise ValueError(f"sigma_w: must be ≥ 0, got {sigma_w}")
+    if not q_inflation > 0:
+        raise ValueError(f"q_inflation: must be > 0, got {q_inflation}")
+    dts = time_steps(t)
+    y = np.asarray(y, dtype=np.float64)
+    if y.ndim != 3 or y.shape[-1] != system.n_y or y.shape[1] != len(t):
+        raise ValueError(f"y: expected shape (B, {len(t)}, {system.n_y}), got {y.shape}")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("y: contains NaN or inf")
+    return dts, y
 
 
 def _filter(predict, measure, x, P, Y, dts, Q, R, jitter: float, keep: bool = True,
@@ -177,22 +185,11 @@ def bias_bank(system, t, y, sigma_w: float = 0.02, sigma_v: float = 0.02, bias_r
 
     Returns numpy ``glr`` (B, T, n_y) = g^i, ``llr`` (B, T, n_y) = λ^i, and ``loglik`` (B, T, n_y + 1).
     """
-    if not sigma_v > 0:
-        raise ValueError(f"sigma_v: the UKF needs a measurement noise level > 0, got {sigma_v}")
-    if sigma_w < 0:
-        raise ValueError(f"sigma_w: must be ≥ 0, got {sigma_w}")
     if not bias_rate > 0:
         raise ValueError(f"bias_rate: must be > 0, got {bias_rate}")
-    if not q_inflation > 0:
-        raise ValueError(f"q_inflation: must be > 0, got {q_inflation}")
-    dts = time_steps(t)
+    dts, y = _checked(system, t, y, sigma_w, sigma_v, q_inflation)
     dt = float(np.mean(dts))
-    y = np.asarray(y, dtype=np.float64)
     n_x, n_y = system.n_x, system.n_y
-    if y.ndim != 3 or y.shape[-1] != n_y or y.shape[1] != len(t):
-        raise ValueError(f"y: expected shape (B, {len(t)}, {n_y}), got {y.shape}")
-    if not np.all(np.isfinite(y)):
-        raise ValueError("y: contains NaN or inf")
     if not 1 <= int(start) <= len(t):
         raise ValueError(f"start: must lie in 1..{len(t)}, got {start}")
     if x0 is not None and np.shape(x0) != (y.shape[0], n_x):
