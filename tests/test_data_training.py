@@ -255,3 +255,14 @@ def test_hand_runs_never_write_the_books_artefacts(tmp_path, monkeypatch):
     assert (mine / "observers" / "default.json").exists()
     monkeypatch.setenv("KKL_FDI_BUILD", "1")                             # the build writes its own folder
     atomic_write_json(book / "observers" / "default.json", {"variant": "paper"})
+
+
+def test_auto_precision_takes_bfloat16_only_where_it_is_native():
+    """``precision="auto"`` is bfloat16 exactly where the device multiplies it natively (emulated, it was
+    9 × slower than float32 on an AVX2-only CPU), and a named precision is kept."""
+    from kkl_fdi.training import native_bf16, resolve_precision
+    want = "bf16" if native_bf16("cpu") else "fp32"
+    assert resolve_precision("auto", "cpu") == want
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    with pytest.raises(ValueError, match="^precision:"):
+        resolve_precision("fp16", "cpu")

@@ -19,7 +19,30 @@ from tqdm import tqdm
 from .models import build_maps, fit_stats
 from .utils import default_device, seed_everything
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def native_bf16(device) -> bool:
+    """Whether ``device`` multiplies bfloat16 matrices natively: a CUDA device that supports it, or a CPU
+    with AMX or AVX-512 BF16. Elsewhere bfloat16 is emulated: on an AVX2-only AMD EPYC, a 1024 × 250 by
+    250 × 250 product under bfloat16 autocast took 33 ms against 3.6 ms in float32."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if dev.type != "cpu":
+        return False
+    return any(bool(getattr(torch.cpu, name, lambda: False)())
+               for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
+def resolve_precision(precision: str, device) -> str:
+    """The precision a training runs in: ``"auto"`` is ``"bf16"`` where :func:`native_bf16`, else
+    ``"fp32"``; the others are kept. ValueError names ``precision``."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: choose one of {PRECISIONS}, got {precision!r}")
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision
 
 
 def pde_residual(T, f, A_diag: torch.Tensor, B_h):
@@ -58,7 +81,9 @@ def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, 
     ``noise_v`` > 0 turns on measurement-noise augmentation for T*: at every epoch a fresh draw
     v ~ N(0, noise_v²) is filtered through ż = Az + Bv (the filter is linear, so the z of a noisy
     record is z(y) + z(v)) and added to the inputs of T*, whose targets stay the true states.
-    T_θ keeps learning the clean z. Returns (T, T*, history, info).
+    T_θ keeps learning the clean z. ``precision``: ``"fp32"``, ``"bf16"`` (the matrix products under
+    bfloat16 autocast) or ``"auto"`` (bfloat16 where the device has it natively, :func:`resolve_precision`);
+    ``info["precision"]`` says which ran. Returns (T, T*, history, info).
     """
     if int(epochs) < 1:
         raise ValueError(f"epochs: need at least 1, got {epochs}")
@@ -69,6 +94,7 @@ def train(system, design, dataset, variant: str = "geometry", epochs: int = 60, 
     if variant == "geometry" and not system.phase_symmetric:
         raise ValueError("variant: 'geometry' needs a phase-symmetric system (phase oscillators)")
     dev = default_device(device)
+    precision = resolve_precision(precision, dev)
     seed_everything(seed)
     if noise_v < 0:
         raise ValueError(f"noise_v: must be ≥ 0, got {noise_v}")

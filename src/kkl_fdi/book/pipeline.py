@@ -165,7 +165,8 @@ def train_observer(variant: str, root=None, progress: bool = False, **settings) 
                               lambda_pde=kw["lambda_pde"], pde_batch=kw["pde_batch"], noise_v=kw["noise_v"],
                               hidden=kw["hidden"], layers=kw["layers"], seed=kw["seed"], precision=kw["precision"])
     meta = {"dt": train_ds.dt, "training": {**kw, "train_data": train_ds.config, "seconds": info["train_seconds"],
-                                            "threads": info.get("threads")}, "history": hist}
+                                            "threads": info.get("threads"), "precision_used": info["precision"]},
+            "history": hist}
     obs = KKLObserver(system, design, variant, T, Ts, meta)
     obs.save(observer_dir(variant, root))
     return obs
