@@ -202,6 +202,10 @@ def test_against_ceiling_counts_a_miss_as_never():
     assert tab.loc["bias", "ceiling time to detection"] == pytest.approx(0.15)
     assert tab.loc["bias", "kkl time to detection"] == np.inf and tab.loc["bias", "within"] is False
     assert tab.loc["drift", "within"] is None                       # the ceiling misses it too: no verdict
+    rows = [{"method": m, "multiplier": 1.0, "kind": "bias", "run": r, "detected": True, "delay": d}
+            for m, d in (("kkl", 0.01), ("ceiling", 0.0)) for r in range(3)]
+    assert not bm.against_ceiling(pd.DataFrame(rows), "kkl").loc[0, "within"]              # 0.01 > 2 × 0
+    assert bm.against_ceiling(pd.DataFrame(rows), "kkl", resolution=0.0075).loc[0, "within"]  # ≤ 2 samples
     with pytest.raises(ValueError, match="kkl"):
         bm.against_ceiling(pd.DataFrame(rows), "nope")
 

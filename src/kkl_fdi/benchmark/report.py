@@ -205,12 +205,15 @@ def time_to_detection(delays, detected) -> float:
     return float(np.median(d)) if d.size else np.nan
 
 
-def against_ceiling(dec: pd.DataFrame, kkl: str, multiplier: float = 1.0, factor: float = 2.0) -> pd.DataFrame:
+def against_ceiling(dec: pd.DataFrame, kkl: str, multiplier: float = 1.0, factor: float = 2.0,
+                    resolution: float = 0.0) -> pd.DataFrame:
     """Per fault kind: the KKL method ``kkl`` against the ceiling, the best method that knows the true model
     (:data:`MODEL_BASED`: the one with the shortest :func:`time_to_detection` of that kind), on the same
     records at one threshold multiplier. Columns: detection rates, median delays of the detected faults,
     times to detection (misses as never), their ratio, and ``within`` (the KKL method's time is at most
-    ``factor`` × the ceiling's; False when the KKL method's is infinite and the ceiling's is not)."""
+    ``factor`` × the ceiling's, the ceiling's taken as at least ``resolution``, one sample spacing: a delay
+    is counted in samples, so an alarm at the onset's own sample would make any factor of 0 unreachable;
+    False when the KKL method's time is infinite and the ceiling's is not; None when both are)."""
     d = dec[(dec["multiplier"] == multiplier) & (dec["kind"] != "none")]
     methods = set(d["method"])
     if kkl not in methods:
@@ -230,5 +233,5 @@ def against_ceiling(dec: pd.DataFrame, kkl: str, multiplier: float = 1.0, factor
                      "kkl detection": k["detected"].mean(), "ceiling detection": c["detected"].mean(),
                      "kkl delay (detected)": k["delay"].median(), "ceiling delay (detected)": c["delay"].median(),
                      "kkl time to detection": tk, "ceiling time to detection": tc, "ratio": ratio,
-                     "within": bool(np.isfinite(tc) and tk <= factor * tc) if np.isfinite(tc) else None})
+                     "within": bool(tk <= factor * max(tc, resolution)) if np.isfinite(tc) else None})
     return pd.DataFrame(rows)
