@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 
 from .grid import ABRUPT, FIELD, SMOOTH, fault_class
+from .rules import METHODS, _model_of
 
 
 def confusion_matrix(true_sensor, isolated, n_y: int) -> pd.DataFrame:
@@ -193,8 +194,8 @@ def confusion_grid(dec: pd.DataFrame, methods, n_y: int, plot, ncol: int = 4):
     return fig
 
 
-#: The methods that know the true model (the UKFs); the others learn it (KKL observers).
-MODEL_BASED = ("ukf", "ukf-cusum", "ceiling")
+#: The methods that know the true model (the UKFs: their sources need no trained model); the others learn it.
+MODEL_BASED = tuple(m for m in METHODS if all(_model_of(s) is None for s in METHODS[m][:2]))
 
 
 def time_to_detection(delays, detected) -> float:
