@@ -210,6 +210,78 @@ def test_against_ceiling_counts_a_miss_as_never():
         bm.against_ceiling(pd.DataFrame(rows), "nope")
 
 
+# ------------------------------------------------------------------------------ the KKL detectors of item 4
+@pytest.fixture(scope="module")
+def small_observer():
+    """A geometry observer of a 4-node network, trained briefly: enough for its residuals to be calibrated."""
+    from kkl_fdi.data import generate
+    from kkl_fdi.design import ObserverDesign
+    from kkl_fdi.observer import KKLObserver
+    from kkl_fdi.training import train
+    s = kuramoto("random", n=4, measured=[1, 2, 3], seed=3)
+    d = ObserverDesign(s.n_x, s.n_y)
+    ds = generate(s, d, 12, seed=1, t_end=15.0, n_samples=2000)
+    T, Ts, _, _ = train(s, d, ds, variant="geometry", epochs=8, hidden=64, layers=2, batch_size=512,
+                        lambda_pde=0.0, noise_v=0.01, progress=False)
+    return KKLObserver(s, d, "geometry", T, Ts, {"dt": ds.dt}), ds.dt
+
+
+def test_the_kkl_detectors_keep_their_calibrated_false_alarm_rate_and_catch_a_large_bias(small_observer):
+    """The signature-matched and manifold residuals are calibrated like every method: on 20 fresh fault-free
+    runs, a (run, sensor) pair exceeds its threshold with probability about 1/21, so about 2.9 of the 60
+    pairs; more than 12 fails, as a threshold from another statistic would. A bias of 1 on each sensor is
+    detected by both."""
+    obs, dt = small_observer
+    s = obs.system
+    methods = ["geometry-glr", "geometry-manifold"]
+    spec = bm.BenchmarkSpec(sigma=0.02, n_seeds=1, n_fault_free=20, n_calib=20, kinds=["bias"],
+                            magnitudes={"bias": [1.0]}, t_end=8.0, onset_range=(4.0, 4.0), window=3.0,
+                            multipliers=[1.0], methods=methods)
+    cal = bm.calibrate_run(s, {"geometry": obs}, spec, dt)["calibration"]
+    rows = bm.scenarios(spec, s.n_y)
+    t, y, _ = bm.simulate_records(s, spec, rows, dt, stream=2, n_total=len(rows))
+    src = bm.sources({"geometry": obs}, s, t, y, spec, {"sm_geometry", "m_geometry"})
+    free = (rows["kind"] == "none").to_numpy()
+    start = int(np.argmax(t >= spec.t_start - 1e-12))
+    for m in methods:
+        g = bm.statistic(src, cal[m], "D", spec, start)
+        over = g[free][:, t >= spec.t_start].max(1) > cal[m]["D"]["h"]
+        assert over.sum() <= 12, (m, over.sum())
+        dec = bm.evaluate_method(g, g, cal[m]["D"]["h"], cal[m]["I"]["h"], t, rows, spec)
+        assert dec[~free[dec["run"]]]["detected"].all(), m
+
+
+def test_the_manifold_residual_is_z_minus_t_of_tstar_projected(small_observer):
+    """off_manifold is (z − T_θ(T*_η(z))) projected on the given directions, computed group by group as the
+    estimate is; a step bias changes z, and so this residual, only through the filters of its own sensor."""
+    obs, dt = small_observer
+    d = obs.design.shift_vectors()
+    t = dt * np.arange(600)
+    rng = np.random.default_rng(0)
+    y = np.cumsum(0.01 * rng.standard_normal((3, 600, obs.system.n_y)), axis=1)
+    est = obs.estimate(t, y, keep_z=True, directions=d)
+    want = (est.z - obs.t_map(obs.tstar(est.z))) @ d.T
+    np.testing.assert_allclose(est.off_manifold, want, rtol=1e-6, atol=1e-9)
+    assert est.off_manifold.shape == (3, 600, obs.system.n_y)
+    with pytest.raises(ValueError, match="directions"):
+        obs.estimate(t, y, directions=np.ones((2, obs.design.n_z + 1)))
+
+
+def test_the_step_gain_matrix_of_a_linear_residual_is_its_gain():
+    """A residual generator whose residual is e = g·y (ŷ = (1 − g)·y) keeps the share g of every bias on its
+    own sensor and none on the others: G = g·I."""
+    from kkl_fdi.limit import step_gain_matrix
+
+    class Linear:
+        system = kuramoto()
+
+        def estimate(self, t, y):
+            from types import SimpleNamespace
+            return SimpleNamespace(y_hat=0.7 * y)
+    G = step_gain_matrix(Linear(), PAPER_DT, n_twins=2)
+    np.testing.assert_allclose(G, 0.3 * np.eye(5), atol=1e-12)
+
+
 # ------------------------------------------------------------------------------ bank
 def test_bank_isolates_a_large_step_on_each_sensor():
     from kkl_fdi.bank import bank_residuals, train_bank
@@ -304,7 +376,7 @@ def test_spec_from_notebook_parameters():
          "t_start": 1.0, "cusum_drift": 1.0, "multipliers": None, "seed": 0, "chunk": 200, "label": "x"}
     spec = bm.BenchmarkSpec.from_parameters(p, {"paper": None})
     assert spec.sigma == 0.01 and spec.onset_range == (5.0, 10.0) and spec.kinds == list(KINDS)
-    assert spec.methods == ["paper", "paper-cusum-r", "ukf", "ukf-cusum"]
+    assert spec.methods == ["paper", "paper-cusum-r", "paper-glr", "paper-manifold", "ukf", "ukf-cusum"]
     assert spec.n_records(5) == 5 * 3 * sum(len(v) for v in bm.DEFAULT_MAGNITUDES.values()) + 7
 
 

@@ -143,6 +143,20 @@ def information_delay(mu: np.ndarray, sd: np.ndarray, t, onset: float, arl0: flo
     return float(t[hit[0]] - onset) if hit.size else None
 
 
+def step_gain_matrix(obs, dt: float, n_twins: int = 4, onset: float = 3.0, t_end: float = 8.0,
+                     settle: float = 2.0, seed: int = 0) -> np.ndarray:
+    """G (n_y, n_y): G[i, j] is the steady-state response of the KKL residual e_j = y_j − ŷ_j to a unit step
+    bias on sensor i (the mean of its step signature Υ over the last ``settle`` s, :func:`unit_signatures`),
+    from ``n_twins`` noise-free twins of the benchmark's records. Row i is the direction in which a bias
+    on sensor i moves the residual vector long after its onset: the signature that
+    :func:`kkl_fdi.benchmark.rules.sources` matches (``sm_<variant>``)."""
+    n = int(round(t_end / dt)) + 1
+    t = dt * np.arange(n)
+    y = twin_records(obs.system, n_twins, t, seed)
+    sig = unit_signatures(lambda yy: {"e": yy - obs.estimate(t, yy).y_hat}, y, t, onset, obs.system.n_y)
+    return sig["step"]["e"][:, t >= t[-1] - settle, :].mean(axis=1)
+
+
 def study(models: dict, system, dt: float, sigma: float = 0.02, n_twins: int = 8, n_noise: int = 40,
           t_end: float = 20.0, onset: float = 5.0, fa_per_run: float = 0.01, run_s: float = 30.0,
           magnitudes: dict | None = None, which=GENERATORS, seed: int = 0) -> dict:

@@ -72,6 +72,7 @@ class Estimate:
     z: np.ndarray | None      # the filter state, with ``keep_z=True``
     x_hat: np.ndarray
     y_hat: np.ndarray
+    off_manifold: np.ndarray | None = None   # with ``directions``: (..., T, k), see :meth:`KKLObserver.estimate`
 
 
 class KKLObserver:
@@ -119,9 +120,16 @@ class KKLObserver:
         return self.T(torch.as_tensor(np.asarray(x), dtype=torch.float32)).double().numpy()
 
     # --------------------------------------------------------------------------- whole record
-    def estimate(self, t, y, z0="steady", keep_z: bool = False) -> Estimate:
+    def estimate(self, t, y, z0="steady", keep_z: bool = False, directions=None) -> Estimate:
         """Run the observer on a record y (..., T, n_y) sampled on t; returns x̂ and ŷ (and z with
         ``keep_z=True``).
+
+        ``directions`` (k, n_z): also return the *manifold-consistency residual* z − T_θ(T*_η(z)) projected
+        on each direction (``off_manifold``, (..., T, k)). Without noise or fault, z converges to T(x) on
+        the manifold {T(x)} of the KKL PDE ∂T/∂x·f = A·T + B·h (book eq-kkl-pde), and
+        T_θ(T*_η(z)) returns it there; a bias on sensor i moves z along (−A)⁻¹B·e_i in the
+        steady state (:meth:`kkl_fdi.design.ObserverDesign.shift_vectors`), and what of that step
+        leaves the learned manifold stays in this residual, however T* reads it.
 
         Several records are run a few at a time (about 32 000 samples per group), so each group's filter
         state and T*'s activations stay in the CPU's cache: measured here a third faster than all records
@@ -141,15 +149,24 @@ class KKLObserver:
         if not isinstance(z0, str):
             z0 = np.broadcast_to(np.asarray(z0, dtype=np.float64), lead + (self.design.n_z,)).reshape(
                 (-1, self.design.n_z))
+        if directions is not None:
+            directions = np.atleast_2d(np.asarray(directions, dtype=np.float64))
+            if directions.shape[-1] != self.design.n_z:
+                raise ValueError(f"directions: expected shape (k, {self.design.n_z}), got {directions.shape}")
+            off = np.empty((flat.shape[0], T, directions.shape[0]))
         g = max(1, 32768 // T)
         for i in range(0, flat.shape[0], g):
             z = self.design.filter(flat[i:i + g], dt, z0=z0 if isinstance(z0, str) else z0[i:i + g])
             x_hat[i:i + g] = self.tstar(z)
+            if directions is not None:
+                off[i:i + g] = (z - self.t_map(x_hat[i:i + g])) @ directions.T
             if keep_z:
                 zs.append(z)
         x_hat = x_hat.reshape(lead + (T, self.system.n_x))
         z = np.concatenate(zs).reshape(lead + (T, self.design.n_z)) if keep_z else None
-        return Estimate(t=np.asarray(t, dtype=np.float64), z=z, x_hat=x_hat, y_hat=self.system.h(x_hat))
+        off = off.reshape(lead + off.shape[1:]) if directions is not None else None
+        return Estimate(t=np.asarray(t, dtype=np.float64), z=z, x_hat=x_hat, y_hat=self.system.h(x_hat),
+                        off_manifold=off)
 
     # --------------------------------------------------------------------------- online
     def online(self, dt: float, z0="steady", nan_policy: str = "hold") -> OnlineObserver:

@@ -5,6 +5,14 @@
 * ``r_<variant>``, ``dr_<variant>`` — the paper's r_i = |y_i − ŷ_i| and r̃_i = |Δr_i|/δ
   (book eqs. eq-residual-i and eq-diff-residual; the paper's residual-i and inc_residual-i)
   from a trained KKL observer (``paper`` or ``geometry``);
+* ``sm_<variant>`` — the signature-matched statistic |G_iᵀ e| / ‖G_i‖ of the signed residual vector
+  e = y − ŷ, with G_i the steady-state response of e to a unit bias on sensor i
+  (:func:`kkl_fdi.limit.step_gain_matrix`): the matched filter of "a bias on sensor i" in white noise
+  of equal variance on every sensor, one statistic per hypothesis, so that one CUSUM detects and the
+  largest isolates (the GLR of Willsky & Jones 1976 with the signature's steady state);
+* ``m_<variant>`` — the manifold-consistency residual |d̂_iᵀ (z − T_θ(T*_η(z)))|, the part of the filter
+  state that the learned maps cannot explain, projected on the unit direction d̂_i along which a bias on
+  sensor i moves z (:meth:`kkl_fdi.observer.KKLObserver.estimate` with ``directions``);
 * ``nu_ukf`` — |ν_i|, the innovation of an unscented Kalman filter that knows the true model
   (:mod:`kkl_fdi.ukf`);
 * ``s_bank`` — s_i = |y_i − ŷ_i^{(i)}|, sensor i against its prediction by the KKL observer trained
@@ -44,6 +52,10 @@ METHODS = {
     "geometry": ("r_geometry", "dr_geometry", "threshold"),
     "geometry-cusum-r": ("r_geometry", "r_geometry", "cusum"),
     "geometry-cusum-dr": ("dr_geometry", "dr_geometry", "cusum"),
+    "paper-glr": ("sm_paper", "sm_paper", "cusum"),
+    "paper-manifold": ("m_paper", "m_paper", "cusum"),
+    "geometry-glr": ("sm_geometry", "sm_geometry", "cusum"),
+    "geometry-manifold": ("m_geometry", "m_geometry", "cusum"),
     "ukf": ("nu_ukf", "nu_ukf", "threshold"),
     "ukf-cusum": ("nu_ukf", "nu_ukf", "cusum"),
     "bank": ("s_bank", "s_bank", "threshold"),
@@ -73,6 +85,10 @@ METHOD_LABELS = {
     "geometry": "geometry observer, paper rule (τ_i, r_Δ)",
     "geometry-cusum-r": "geometry observer, CUSUM on r_i",
     "geometry-cusum-dr": "geometry observer, CUSUM on r̃_i",
+    "paper-glr": "paper observer, signature-matched CUSUM on e = y − ŷ",
+    "paper-manifold": "paper observer, CUSUM on the manifold residual z − T(T*(z))",
+    "geometry-glr": "geometry observer, signature-matched CUSUM on e = y − ŷ",
+    "geometry-manifold": "geometry observer, CUSUM on the manifold residual z − T(T*(z))",
     "ukf": "UKF (true model), innovation threshold",
     "ukf-cusum": "UKF (true model), CUSUM on |ν_i|",
     "bank": "bank of KKL observers, threshold on s_i",
@@ -87,11 +103,21 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
     out = {}
     dt = float(t[1] - t[0])
     for v in ("paper", "geometry"):
-        if f"r_{v}" in needed or f"dr_{v}" in needed:
-            est = models[v].estimate(t, y)
-            r = np.abs(y - est.y_hat)
-            out[f"r_{v}"] = r.astype(np.float32)
-            out[f"dr_{v}"] = differentiated(r, dt).astype(np.float32)
+        if not {f"r_{v}", f"dr_{v}", f"sm_{v}", f"m_{v}"} & set(needed):
+            continue
+        obs = models[v]
+        d = obs.design.shift_vectors() if f"m_{v}" in needed else None
+        est = obs.estimate(t, y, directions=None if d is None else d / np.linalg.norm(d, axis=1, keepdims=True))
+        e = y - est.y_hat
+        r = np.abs(e)
+        out[f"r_{v}"] = r.astype(np.float32)
+        out[f"dr_{v}"] = differentiated(r, dt).astype(np.float32)
+        if f"sm_{v}" in needed:
+            from ..limit import step_gain_matrix
+            G = step_gain_matrix(obs, dt)
+            out[f"sm_{v}"] = np.abs(e @ (G / np.linalg.norm(G, axis=1, keepdims=True)).T).astype(np.float32)
+        if d is not None:
+            out[f"m_{v}"] = np.abs(est.off_manifold).astype(np.float32)
     if "nu_ukf" in needed:
         from ..ukf import ukf
         u = ukf(system, t, y, sigma_w=spec.sigma, sigma_v=spec.sigma, device=device)

@@ -105,14 +105,13 @@ def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
 
 def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None):
     out = {}
-    for s in sorted(need):
-        if s in out:
-            continue
+    groups = {}
+    for s in sorted(need):     # the sources of one KKL observer come from one pass of it, timed together
+        groups.setdefault(s.split("_", 1)[1] if s.startswith(("r_", "dr_", "sm_", "m_")) else s, set()).add(s)
+    for key, group in groups.items():
         t0 = time.perf_counter()
-        got = sources(models, system, t, y, spec, {s}, device=dev, x0=x0)
-        el = time.perf_counter() - t0
-        key = s.split("_", 1)[1] if s.startswith(("r_", "dr_")) else s
-        timing_src[key] = timing_src.get(key, 0.0) + el
+        got = sources(models, system, t, y, spec, group, device=dev, x0=x0)
+        timing_src[key] = timing_src.get(key, 0.0) + time.perf_counter() - t0
         out.update(got)
     return out
 
