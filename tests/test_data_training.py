@@ -266,3 +266,22 @@ def test_auto_precision_takes_bfloat16_only_where_it_is_native():
     assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
     with pytest.raises(ValueError, match="^precision:"):
         resolve_precision("fp16", "cpu")
+
+
+def test_a_dataset_refiltered_through_a_slower_filter_is_the_one_generated_with_it():
+    """refiltered keeps the trajectories and gives the z that generate gives with the other design, and a
+    slower filter gets a longer burn-in (it forgets its start more slowly)."""
+    from kkl_fdi.data import generate, refiltered
+    from kkl_fdi.design import ObserverDesign
+    from kkl_fdi.systems import kuramoto
+    s = kuramoto("random", n=4, measured=[1, 2], seed=3)
+    fast, slow = ObserverDesign(4, 2), ObserverDesign(4, 2, lambda_range=(-2.0, -3.0))
+    ds = generate(s, fast, 2, seed=1, t_end=8.0, n_samples=600)
+    want = generate(s, slow, 2, seed=1, t_end=8.0, n_samples=600)
+    got = refiltered(ds, slow)
+    np.testing.assert_array_equal(got.x, ds.x)
+    np.testing.assert_array_equal(got.z, want.z)
+    assert got.config["design"] == slow.config() and got.config["burn_in"] == pytest.approx(slow.burn_in_time(1e-3))
+    assert got.config["burn_in"] > ds.config["burn_in"] and got.pairs()[1].shape[-1] == slow.n_z
+    with pytest.raises(ValueError, match="design"):
+        refiltered(ds, ObserverDesign(3, 2))

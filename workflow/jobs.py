@@ -184,12 +184,17 @@ def job_table(profile=None) -> dict:
             "06_fault_case": [(r["name"], r.get("parameters"), r["title"], "fig2_cases.yml") for r in cases],
             "08_bank": {},
             "09_benchmark": [(r["name"], r.get("parameters"), r["title"], "benchmark_runs.yml") for r in benches]}
-    for job, where in chain_jobs("main", ART, None, None, main, prof, extra_pages=("07_fig2",)):
+    slow = slow_job(ART, prof)
+    if slow is not None:
+        add(slow, "main chain: 11_limit (slow_lambda_range)")
+    for job, where in chain_jobs("main", ART, None, None, main, prof, extra_pages=("07_fig2",),
+                                 extra_models=slow.writes if slow else []):
         add(job, where)
     for job, where in longrun_jobs(ART, prof, benches[0]):
         add(job, where)
     ceiling = [b for b in benches if "ceiling" in ((b.get("parameters") or {}).get("methods") or [])]
-    for job, where in limit_jobs(ART, prof, benches[0], ceiling[0] if ceiling else None):
+    for job, where in limit_jobs(ART, prof, benches[0], ceiling[0] if ceiling else None,
+                                 slow.writes if slow else []):
         add(job, where)
     for k, ch in enumerate(_read_runs("systems.yml")):
         where = f"systems.yml entry {k + 1} ({ch['name']})"
@@ -234,8 +239,10 @@ def _system_of(params01: dict):
     return from_parameters(p["system_config"], p["form"], p["n_nodes"], p["measured"], p["random_seed"])
 
 
-def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, prof: dict, extra_pages=()):
-    """The jobs of one chain of notebooks with artefact folder ``A``; yields (job, where)."""
+def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, prof: dict, extra_pages=(),
+               extra_models=()):
+    """The jobs of one chain of notebooks with artefact folder ``A``; yields (job, where). ``extra_models``:
+    files of further observers (the slower filter's) that a benchmark run with the default methods reads."""
     from kkl_fdi.design import variants_for
     where0 = "main chain" if chain == "main" else f"systems.yml ({chain})"
     page = (lambda stem: stem) if chain == "main" else (lambda stem: f"sys_{chain}_{stem}")
@@ -316,7 +323,7 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         bp = {k: merged[k] for k in BENCH_KEYS}
         # a run that names its methods waits only for the observers they need (the ceiling's run needs no bank)
         uses_bank = not merged["methods"] or any(m.startswith("bank") for m in merged["methods"])
-        models = obs + (bank if uses_bank else [])
+        models = obs + (bank if uses_bank else []) + (list(extra_models) if not merged["methods"] else [])
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
                   params=bp, reads=setup + models, writes=[f"{B}/calibration.json"],
                   records=int(merged["n_calib"])), where
@@ -373,19 +380,40 @@ def longrun_jobs(A: str, prof: dict, bench: dict):
               reads=setup + obs + short + parts + gathered, writes=[]), where
 
 
-def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None):
+def slow_job(A: str, prof: dict):
+    """The training of the geometry-aware observer with a slower z-filter (notebook 11's
+    ``slow_lambda_range``; None there, or a system that is no phase network: no job). It uses notebook 03's
+    training settings, but ``slow_epochs`` epochs, and writes ``observers/geometry-slow``."""
+    from kkl_fdi.design import variants_for
+    p11 = {**notebook_parameters("11_limit"), **_merge(prof, "11_limit", {})}
+    system = _system_of(_merge(prof, "01_model", {}))
+    if not p11["slow_lambda_range"] or "geometry" not in variants_for(system):
+        return None
+    m03 = {**notebook_parameters("03_observer"), **_merge(prof, "03_observer", {})}
+    train_val = [f"{A}/data/{n}.{ext}" for n in ("train", "val") for ext in ("npz", "json")]
+    from kkl_fdi.benchmark import SLOW
+    lam = [float(v) for v in p11["slow_lambda_range"]]
+    return Job(name="train_main_geometry_slow", kind="train", chain="main", artifacts=A,
+               params={"variant": "geometry", "name": SLOW, "lambda_range": lam,
+                       **{k: m03[k] for k in TRAIN_KEYS}, "epochs": int(p11["slow_epochs"])},
+               reads=[f"{A}/setup.json"] + train_val, writes=observer_files(A, SLOW))
+
+
+def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None, slow=()):
     """The limit study of the main chain (notebook 11): one job for the signatures, gains, effective noise
     and ideal delays of every residual generator, and the page, which sets them beside the delays the
     first benchmark run measured, and sets the best KKL method beside the true-model ceiling of the run
-    ``ceiling`` (the benchmark entry whose methods have it; None: the page leaves the ceiling out)."""
+    ``ceiling`` (the benchmark entry whose methods have it; None: the page leaves the ceiling out). ``slow``: the
+    files of the slower-filter observer (:func:`slow_job`), a generator of the study too."""
     from kkl_fdi.design import variants_for
     where = "main chain: 11_limit"
     system = _system_of(_merge(prof, "01_model", {}))
     p11 = {**notebook_parameters("11_limit"), **_merge(prof, "11_limit", {})}
-    obs = [f for v in variants_for(system) for f in observer_files(A, v)]
+    obs = [f for v in variants_for(system) for f in observer_files(A, v)] + list(slow)
     files = [f"{A}/limit/limit.npz", f"{A}/limit/limit.json"]
     yield Job(name="limit_main", kind="limit", chain="main", artifacts=A,
-              params={k: p11[k] for k in LIMIT_KEYS}, reads=[f"{A}/setup.json"] + obs, writes=files), where
+              params={k: p11[k] for k in LIMIT_KEYS + (("slow_lambda_range", "slow_epochs") if slow else ())},
+              reads=[f"{A}/setup.json"] + obs, writes=files), where
     label = bench["parameters"]["label"]
     c_label = ceiling["parameters"]["label"] if ceiling else None
     gathered = [f"{A}/benchmark/{b}{ext}" for b in (label, c_label) if b for ext in ("_decisions.csv.gz", ".json")]

@@ -118,6 +118,22 @@ def generate(system, design: ObserverDesign, n_traj: int, seed: int, t_end: floa
     return Dataset(t=t, x=x, y_clean=y_clean, y=y, z=z, x0=x0, config=cfg)
 
 
+def refiltered(ds: Dataset, design: ObserverDesign, burn_in: float | None = None) -> Dataset:
+    """The same trajectories and outputs through another z-filter ż = Az + By (book eq-observer, with the A
+    and B of ``design``), started as :func:`generate` starts it. ``burn_in`` defaults to the larger of the
+    dataset's and the time in which the new filter forgets its start to 1e-3
+    (:meth:`~kkl_fdi.design.ObserverDesign.burn_in_time`): a slower filter needs longer."""
+    if design.n_x != ds.x.shape[-1] or design.n_y != ds.y.shape[-1]:
+        raise ValueError(f"design: built for n_x={design.n_x}, n_y={design.n_y}, but the dataset has "
+                         f"n_x={ds.x.shape[-1]}, n_y={ds.y.shape[-1]}")
+    b = max(float(ds.config["burn_in"]), design.burn_in_time(1e-3)) if burn_in is None else float(burn_in)
+    if b >= ds.t[-1]:
+        raise ValueError(f"burn_in: {b} s leaves no samples on [0, {ds.t[-1]}]")
+    z = design.filter(ds.y, ds.dt, z0="steady")
+    return Dataset(t=ds.t, x=ds.x, y_clean=ds.y_clean, y=ds.y, z=z, x0=ds.x0,
+                   config={**ds.config, "design": design.config(), "burn_in": b})
+
+
 def system_and_design(cfg: dict):
     """Rebuild (system, design) from a dataset or observer configuration."""
     system = make_system(cfg["system"])

@@ -113,7 +113,8 @@ def run_train(job: J.Job, log) -> None:
     p = job.params
     v = p["variant"]
     settings = pipeline.observer_settings(v, p)
-    obs = pipeline.train_observer(v, ROOT / job.artifacts, **settings)
+    obs = pipeline.train_observer(v, ROOT / job.artifacts, name=p.get("name"), lambda_range=p.get("lambda_range"),
+                                  **settings)
     t = obs.meta["training"]
     print(f"trained {v}: {t['epochs']} epochs in {t['seconds']:.1f} s on {t['threads']} thread(s)", file=log)
 
@@ -128,14 +129,10 @@ def run_train_bank(job: J.Job, log) -> None:
 
 def _bench_setup(job: J.Job):
     from kkl_fdi import benchmark as bm
-    from kkl_fdi.bank import load_bank
     from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
-    models = {v: pipeline.load_observer(v, A) for v in pipeline.trained_variants(A, default_first=False)}
+    models = pipeline.benchmark_models(A)
     system = next(iter(models.values())).system
-    bank_dir = pipeline.observer_dir("bank", A)
-    if (bank_dir / f"without_{system.n_y}" / "config.json").exists():
-        models["bank"] = load_bank(bank_dir, system.n_y)
     spec = bm.BenchmarkSpec.from_parameters(job.params, models).validate(system.n_y)
     dt = next(iter(models.values())).meta["dt"]
     return bm, system, models, spec, dt, A / "benchmark" / job.params["label"]
@@ -197,7 +194,7 @@ def run_limit(job: J.Job, log) -> None:
     from kkl_fdi import limit
     from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
-    models = {v: pipeline.load_observer(v, A) for v in pipeline.trained_variants(A, default_first=False)}
+    models = pipeline.limit_models(A, job.params.get("slow_lambda_range"), job.params.get("slow_epochs"))
     obs = next(iter(models.values()))
     kw = limit.settings(**job.params)
     res = limit.study(models, obs.system, obs.meta["dt"], **kw)

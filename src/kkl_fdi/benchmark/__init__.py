@@ -53,6 +53,7 @@ from .rules import (  # noqa: F401
     METHOD_LABELS,
     METHODS,
     ON_REQUEST,
+    SLOW,
     alarm_episodes,
     available_methods,
     calibrate,

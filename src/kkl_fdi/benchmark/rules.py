@@ -4,7 +4,8 @@
 
 * ``r_<variant>``, ``dr_<variant>`` — the paper's r_i = |y_i − ŷ_i| and r̃_i = |Δr_i|/δ
   (book eqs. eq-residual-i and eq-diff-residual; the paper's residual-i and inc_residual-i)
-  from a trained KKL observer (``paper`` or ``geometry``);
+  from a trained KKL observer (``paper``, ``geometry``, or :data:`SLOW`, the geometry-aware one with a
+  slower z-filter);
 * ``sm_<variant>`` — the signature-matched statistic |G_iᵀ e| / ‖G_i‖ of the signed residual vector
   e = y − ŷ, with G_i the steady-state response of e to a unit bias on sensor i
   (:func:`kkl_fdi.limit.step_gain_matrix`): the matched filter of "a bias on sensor i" in white noise
@@ -56,12 +57,17 @@ METHODS = {
     "paper-manifold": ("m_paper", "m_paper", "cusum"),
     "geometry-glr": ("sm_geometry", "sm_geometry", "cusum"),
     "geometry-manifold": ("m_geometry", "m_geometry", "cusum"),
+    "geometry-slow-cusum-r": ("r_geometry-slow", "r_geometry-slow", "cusum"),
     "ukf": ("nu_ukf", "nu_ukf", "threshold"),
     "ukf-cusum": ("nu_ukf", "nu_ukf", "cusum"),
     "bank": ("s_bank", "s_bank", "threshold"),
     "bank-cusum": ("s_bank", "s_bank", "cusum"),
     "ceiling": ("glr_bank", "glr_bank", "threshold"),
 }
+
+#: The model name of the geometry-aware observer with a slower z-filter (smaller |λ|), trained for the limit
+#: page (notebook 11's ``slow_lambda_range``); its residual sources are ``r_geometry-slow`` and the like.
+SLOW = "geometry-slow"
 
 #: Methods a benchmark runs only when its ``methods`` name them: the ceiling costs about six UKFs per
 #: record, so the book runs it on a run of its own (notebooks/benchmark_runs.yml).
@@ -89,6 +95,7 @@ METHOD_LABELS = {
     "paper-manifold": "paper observer, CUSUM on the manifold residual z − T(T*(z))",
     "geometry-glr": "geometry observer, signature-matched CUSUM on e = y − ŷ",
     "geometry-manifold": "geometry observer, CUSUM on the manifold residual z − T(T*(z))",
+    "geometry-slow-cusum-r": "geometry observer with a slower z-filter, CUSUM on r_i",
     "ukf": "UKF (true model), innovation threshold",
     "ukf-cusum": "UKF (true model), CUSUM on |ν_i|",
     "bank": "bank of KKL observers, threshold on s_i",
@@ -102,7 +109,7 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
     (B, n_x): the records' true initial states, which only the ceiling (``glr_bank``) is given."""
     out = {}
     dt = float(t[1] - t[0])
-    for v in ("paper", "geometry"):
+    for v in ("paper", "geometry", SLOW):
         if not {f"r_{v}", f"dr_{v}", f"sm_{v}", f"m_{v}"} & set(needed):
             continue
         obs = models[v]

@@ -153,12 +153,23 @@ def obtain_observer(variant: str, root=None, progress: bool = False, **settings)
     return train_observer(variant, root, progress=progress, **settings), "trained"
 
 
-def train_observer(variant: str, root=None, progress: bool = False, **settings) -> KKLObserver:
+def train_observer(variant: str, root=None, progress: bool = False, name: str | None = None,
+                   lambda_range=None, **settings) -> KKLObserver:
     """Train the observer of ``variant`` on the saved training set (validation set for the loss
-    curve) and save it with its training settings, data configuration and loss history."""
+    curve) and save it with its training settings, data configuration and loss history, under
+    ``observers/<name>`` (default: the variant).
+
+    ``lambda_range``: train it for another z-filter (Λ's entries spread over this range, n_z kept), on the
+    same trajectories filtered through it (:func:`kkl_fdi.data.refiltered`): the slower filter of the
+    limit page (notebook 11, :func:`obtain_slow`)."""
     from ..training import train
     system, design, _ = load_setup(root)
     train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
+    if lambda_range is not None:
+        from ..data import refiltered
+        design = ObserverDesign(system.n_x, system.n_y, tuple(float(v) for v in lambda_range), n_z=design.n_z,
+                                allow_small_nz=True)
+        train_ds, val_ds = refiltered(train_ds, design), refiltered(val_ds, design)
     kw = {k: settings[k] for k in TRAINING_KEYS}
     T, Ts, hist, info = train(system, design, train_ds, variant, val_dataset=val_ds, progress=progress,
                               epochs=kw["epochs"], batch_size=kw["batch_size"], lr=kw["lr"],
@@ -168,8 +179,62 @@ def train_observer(variant: str, root=None, progress: bool = False, **settings) 
                                             "threads": info.get("threads"), "precision_used": info["precision"]},
             "history": hist}
     obs = KKLObserver(system, design, variant, T, Ts, meta)
-    obs.save(observer_dir(variant, root))
+    obs.save(observer_dir(name or variant, root))
     return obs
+
+
+def slow_observer(root=None) -> KKLObserver | None:
+    """The observer with a slower z-filter (``observers/geometry-slow``, :data:`kkl_fdi.benchmark.SLOW`) when
+    one was trained, else None."""
+    from ..benchmark import SLOW
+    d = observer_dir(SLOW, root)
+    return KKLObserver.load(d) if (d / "config.json").exists() else None
+
+
+def obtain_slow(root, lambda_range, epochs: int) -> KKLObserver:
+    """The geometry-aware observer with a slower z-filter (Λ over ``lambda_range``) that notebook 11 sets
+    beside the fast one: trained like the fast geometry observer (its saved settings) but for ``epochs``
+    epochs, on the training set filtered through the slower filter. Loaded when saved so, else trained now
+    and saved, outside the workflow; inside it the training job ``train_main_geometry_slow`` makes it."""
+    from ..artifacts import build_mode
+    from ..benchmark import SLOW
+    lam = tuple(float(v) for v in lambda_range)
+    base = {k: v for k, v in load_observer("geometry", root).meta["training"].items() if k in TRAINING_KEYS}
+    want = {**base, "epochs": int(epochs)}
+    saved = slow_observer(root)
+    if (saved is not None and saved.design.lambda_range == lam
+            and all(saved.meta["training"].get(k) == v for k, v in want.items())):
+        return saved
+    if build_mode():
+        raise RuntimeError(f"slow observer under {observer_dir(SLOW, root)}: none trained for slow_lambda_range = "
+                           f"{list(lam)} and slow_epochs = {epochs}; in the book's workflow its training job makes it")
+    return train_observer("geometry", root, name=SLOW, lambda_range=lam, **want)
+
+
+def benchmark_models(root=None) -> dict:
+    """The models a benchmark run can use: every observer notebook 03 trained, the slower-filter one and
+    the bank where they were trained (:func:`kkl_fdi.benchmark.available_methods` picks the methods)."""
+    from ..bank import load_bank
+    from ..benchmark import SLOW
+    models = {v: load_observer(v, root) for v in trained_variants(root, default_first=False)}
+    slow = slow_observer(root)
+    if slow is not None:
+        models[SLOW] = slow
+    n_y = next(iter(models.values())).system.n_y
+    bank_dir = observer_dir("bank", root)
+    if (bank_dir / f"without_{n_y}" / "config.json").exists():
+        models["bank"] = load_bank(bank_dir, n_y)
+    return models
+
+
+def limit_models(root=None, slow_lambda_range=None, slow_epochs: int | None = None) -> dict:
+    """The residual generators of the limit study (notebook 11): the observers notebook 03 trained and,
+    with ``slow_lambda_range``, the slower-filter one (:func:`obtain_slow`)."""
+    from ..benchmark import SLOW
+    models = {v: load_observer(v, root) for v in trained_variants(root, default_first=False)}
+    if slow_lambda_range:
+        models[SLOW] = obtain_slow(root, slow_lambda_range, slow_epochs)
+    return models
 
 
 def bank_variant(system, variant: str | None = None) -> str:

@@ -59,6 +59,7 @@
   cost_seeds: 1
   cost_fault_free: 10
 11_limit:
+  slow_epochs: 1
   n_twins: 2
   n_noise: 4
   t_end: 8.0
