@@ -29,9 +29,11 @@ import time
 
 import numpy as np
 
+from .benchmark.rules import SLOW
+
 #: The residual generators of the study (signed residuals): KKL observers by variant (and the geometry-aware
 #: one with a slower z-filter, :data:`kkl_fdi.benchmark.SLOW`), and the UKF.
-GENERATORS = ("paper", "geometry", "geometry-slow", "ukf")
+GENERATORS = ("paper", "geometry", SLOW, "ukf")
 
 
 def signed_residuals(models: dict, system, t, y, sigma: float, which) -> dict:

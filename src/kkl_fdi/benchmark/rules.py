@@ -46,6 +46,10 @@ if TYPE_CHECKING:
     from .grid import BenchmarkSpec
 
 
+#: The model name of the geometry-aware observer with a slower z-filter (smaller |λ|), trained for the limit
+#: page (notebook 11's ``slow_lambda_range``); its residual sources are ``r_geometry-slow`` and the like.
+SLOW = "geometry-slow"
+
 #: method → (detection source, isolation source, rule)
 METHODS = {
     "paper": ("r_paper", "dr_paper", "threshold"),
@@ -57,17 +61,13 @@ METHODS = {
     "paper-manifold": ("m_paper", "m_paper", "cusum"),
     "geometry-glr": ("sm_geometry", "sm_geometry", "cusum"),
     "geometry-manifold": ("m_geometry", "m_geometry", "cusum"),
-    "geometry-slow-cusum-r": ("r_geometry-slow", "r_geometry-slow", "cusum"),
+    f"{SLOW}-cusum-r": (f"r_{SLOW}", f"r_{SLOW}", "cusum"),
     "ukf": ("nu_ukf", "nu_ukf", "threshold"),
     "ukf-cusum": ("nu_ukf", "nu_ukf", "cusum"),
     "bank": ("s_bank", "s_bank", "threshold"),
     "bank-cusum": ("s_bank", "s_bank", "cusum"),
     "ceiling": ("glr_bank", "glr_bank", "threshold"),
 }
-
-#: The model name of the geometry-aware observer with a slower z-filter (smaller |λ|), trained for the limit
-#: page (notebook 11's ``slow_lambda_range``); its residual sources are ``r_geometry-slow`` and the like.
-SLOW = "geometry-slow"
 
 #: Methods a benchmark runs only when its ``methods`` name them: the ceiling costs about six UKFs per
 #: record, so the book runs it on a run of its own (notebooks/benchmark_runs.yml).
@@ -95,7 +95,7 @@ METHOD_LABELS = {
     "paper-manifold": "paper observer, CUSUM on the manifold residual z − T(T*(z))",
     "geometry-glr": "geometry observer, signature-matched CUSUM on e = y − ŷ",
     "geometry-manifold": "geometry observer, CUSUM on the manifold residual z − T(T*(z))",
-    "geometry-slow-cusum-r": "geometry observer with a slower z-filter, CUSUM on r_i",
+    f"{SLOW}-cusum-r": "geometry observer with a slower z-filter, CUSUM on r_i",
     "ukf": "UKF (true model), innovation threshold",
     "ukf-cusum": "UKF (true model), CUSUM on |ν_i|",
     "bank": "bank of KKL observers, threshold on s_i",

@@ -10,7 +10,7 @@ import pandas as pd
 
 from ..utils import default_device
 from .grid import BenchmarkSpec, calibration_rows, chunk_rows, scenarios, simulate_records, spec_from_dict
-from .rules import calibrate, check_models, evaluate_method, sources, statistic
+from .rules import _model_of, calibrate, check_models, evaluate_method, sources, statistic
 
 
 def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=None) -> dict:
@@ -107,7 +107,8 @@ def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None):
     out = {}
     groups = {}
     for s in sorted(need):     # the sources of one KKL observer come from one pass of it, timed together
-        groups.setdefault(s.split("_", 1)[1] if s.startswith(("r_", "dr_", "sm_", "m_")) else s, set()).add(s)
+        model = _model_of(s)
+        groups.setdefault(model if model not in (None, "bank") else s, set()).add(s)
     for key, group in groups.items():
         t0 = time.perf_counter()
         got = sources(models, system, t, y, spec, group, device=dev, x0=x0)

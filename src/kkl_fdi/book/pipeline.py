@@ -86,6 +86,13 @@ def load_observer(variant: str | None = None, root=None, expect: dict | None = N
     return KKLObserver.load(observer_dir(variant, root), expect=expect)
 
 
+def trained_observers(root=None, variants=None) -> dict:
+    """{variant: observer} for ``variants`` (None: every one notebook 03 trained, in the order of
+    :data:`kkl_fdi.models.VARIANTS`)."""
+    variants = list(variants) if variants else trained_variants(root, default_first=False)
+    return {v: load_observer(v, root) for v in variants}
+
+
 
 # ------------------------------------------------------------------------------- trained observers
 #: The settings that decide a trained observer, besides its variant and its training data.
@@ -216,7 +223,7 @@ def benchmark_models(root=None) -> dict:
     the bank where they were trained (:func:`kkl_fdi.benchmark.available_methods` picks the methods)."""
     from ..bank import load_bank
     from ..benchmark import SLOW
-    models = {v: load_observer(v, root) for v in trained_variants(root, default_first=False)}
+    models = trained_observers(root)
     slow = slow_observer(root)
     if slow is not None:
         models[SLOW] = slow
@@ -231,7 +238,7 @@ def limit_models(root=None, slow_lambda_range=None, slow_epochs: int | None = No
     """The residual generators of the limit study (notebook 11): the observers notebook 03 trained and,
     with ``slow_lambda_range``, the slower-filter one (:func:`obtain_slow`)."""
     from ..benchmark import SLOW
-    models = {v: load_observer(v, root) for v in trained_variants(root, default_first=False)}
+    models = trained_observers(root)
     if slow_lambda_range:
         models[SLOW] = obtain_slow(root, slow_lambda_range, slow_epochs)
     return models
@@ -437,8 +444,7 @@ def open_chain(artifacts=None, run: str = "run", variants=None):
     observer})."""
     root = workspace(artifacts, run)
     system, design, setup = load_setup(root)
-    variants = list(variants) if variants else trained_variants(root, default_first=False)
-    return root, system, design, setup, {v: load_observer(v, root) for v in variants}
+    return root, system, design, setup, trained_observers(root, variants)
 
 
 def _seed(target: Path, book: Path) -> int:
