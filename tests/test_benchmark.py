@@ -251,6 +251,24 @@ def test_the_kkl_detectors_keep_their_calibrated_false_alarm_rate_and_catch_a_la
         assert dec[~free[dec["run"]]]["detected"].all(), m
 
 
+def test_a_residual_source_that_is_not_finite_is_refused_not_decided(small_observer):
+    """A NaN statistic never crosses a threshold, so a method decided on it would say "no fault" silently:
+    the benchmark refuses the source instead, naming it."""
+    obs, dt = small_observer
+
+    class Broken:
+        system, design = obs.system, obs.design
+
+        def estimate(self, t, y, directions=None):
+            est = obs.estimate(t, y, directions=directions)
+            est.y_hat[..., 100, 1] = np.nan
+            return est
+    spec = bm.BenchmarkSpec(sigma=0.02, n_calib=2, t_end=4.0, onset_range=(2.0, 2.0), window=1.0,
+                            methods=["geometry-cusum-r"], multipliers=[1.0])
+    with pytest.raises(ValueError, match="r_geometry.*not finite.*sample 100, sensor 2"):
+        bm.calibrate_run(obs.system, {"geometry": Broken()}, spec, dt)
+
+
 def test_the_manifold_residual_is_z_minus_t_of_tstar_projected(small_observer):
     """off_manifold is (z − T_θ(T*_η(z))) projected on the given directions, computed group by group as the
     estimate is; a step bias changes z, and so this residual, only through the filters of its own sensor."""

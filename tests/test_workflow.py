@@ -380,3 +380,13 @@ def test_killed_build_resumes_without_redoing_finished_jobs(repo, tmp_path):
     for c in cases:                                                             # and all are complete
         for f in J.job_table(repo / PROFILE)[c].outputs:
             assert (repo / f).exists(), f
+
+
+@pytest.mark.parametrize("params, name", [({"slow_lambda_range": [5, 7]}, "slow_lambda_range"),
+                                          ({"slow_lambda_range": "abc"}, "slow_lambda_range"),
+                                          ({"slow_epochs": 0}, "slow_epochs"), ({"slow_epochs": 2.5}, "slow_epochs")])
+def test_a_bad_slower_filter_is_refused_when_the_build_is_planned(params, name):
+    """The slower filter's parameters are checked before any job runs, not when its training starts."""
+    with pytest.raises(J.RunFileError, match=f"11_limit: {name}"):
+        J.job_table({"11_limit": params})
+    assert "train_main_geometry_slow" not in J.job_table({"11_limit": {"slow_lambda_range": None}})

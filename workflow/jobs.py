@@ -389,10 +389,15 @@ def slow_job(A: str, prof: dict):
     system = _system_of(_merge(prof, "01_model", {}))
     if not p11["slow_lambda_range"] or "geometry" not in variants_for(system):
         return None
+    from kkl_fdi.design import ObserverDesign, slow_design
+    try:
+        lam = list(slow_design(system.n_x, system.n_y, ObserverDesign(system.n_x, system.n_y).n_z,
+                               p11["slow_lambda_range"], p11["slow_epochs"]).lambda_range)
+    except ValueError as e:
+        raise RunFileError(f"main chain: 11_limit: {e}") from None
     m03 = {**notebook_parameters("03_observer"), **_merge(prof, "03_observer", {})}
     train_val = [f"{A}/data/{n}.{ext}" for n in ("train", "val") for ext in ("npz", "json")]
     from kkl_fdi.benchmark import SLOW
-    lam = [float(v) for v in p11["slow_lambda_range"]]
     return Job(name="train_main_geometry_slow", kind="train", chain="main", artifacts=A,
                params={"variant": "geometry", "name": SLOW, "lambda_range": lam,
                        **{k: m03[k] for k in TRAIN_KEYS}, "epochs": int(p11["slow_epochs"])},

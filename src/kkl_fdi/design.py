@@ -17,6 +17,20 @@ import numpy as np
 VARIANTS = ("paper", "geometry")
 
 
+def slow_design(n_x: int, n_y: int, n_z: int, lambda_range, epochs) -> ObserverDesign:
+    """The design of the slower z-filter of notebook 11 (``slow_lambda_range``, n_z kept), with its
+    ``slow_epochs`` checked: a clear error naming the parameter, before any training."""
+    try:
+        lo, hi = (float(v) for v in lambda_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"slow_lambda_range: expected two negative numbers, got {lambda_range!r}") from None
+    if not (lo < 0 and hi < 0):
+        raise ValueError(f"slow_lambda_range: Λ must be Hurwitz (both entries < 0), got {lambda_range!r}")
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ValueError(f"slow_epochs: expected a whole number ≥ 1, got {epochs!r}")
+    return ObserverDesign(n_x, n_y, (lo, hi), n_z=n_z, allow_small_nz=True)
+
+
 def variants_for(system) -> list:
     """The observer variants that apply to ``system``: both for a phase network, only ``paper``
     otherwise (the geometry-aware maps need the shift symmetry of a phase network)."""

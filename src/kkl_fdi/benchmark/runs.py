@@ -113,6 +113,11 @@ def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None):
         t0 = time.perf_counter()
         got = sources(models, system, t, y, spec, group, device=dev, x0=x0)
         timing_src[key] = timing_src.get(key, 0.0) + time.perf_counter() - t0
+        for name, a in got.items():     # a NaN statistic never crosses a threshold: a silent "no fault"
+            if not np.all(np.isfinite(a)):
+                bad = np.argwhere(~np.isfinite(a))[0]
+                raise ValueError(f"residual source {name!r}: not finite (record {bad[0]} of the batch, sample "
+                                 f"{bad[1]}, sensor {bad[2] + 1}); no method is decided on it")
         out.update(got)
     return out
 

@@ -174,8 +174,8 @@ def train_observer(variant: str, root=None, progress: bool = False, name: str | 
     train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
     if lambda_range is not None:
         from ..data import refiltered
-        design = ObserverDesign(system.n_x, system.n_y, tuple(float(v) for v in lambda_range), n_z=design.n_z,
-                                allow_small_nz=True)
+        from ..design import slow_design
+        design = slow_design(system.n_x, system.n_y, design.n_z, lambda_range, settings["epochs"])
         train_ds, val_ds = refiltered(train_ds, design), refiltered(val_ds, design)
     kw = {k: settings[k] for k in TRAINING_KEYS}
     T, Ts, hist, info = train(system, design, train_ds, variant, val_dataset=val_ds, progress=progress,
@@ -205,7 +205,9 @@ def obtain_slow(root, lambda_range, epochs: int) -> KKLObserver:
     and saved, outside the workflow; inside it the training job ``train_main_geometry_slow`` makes it."""
     from ..artifacts import build_mode
     from ..benchmark import SLOW
-    lam = tuple(float(v) for v in lambda_range)
+    from ..design import slow_design
+    system, design, _ = load_setup(root)
+    lam = slow_design(system.n_x, system.n_y, design.n_z, lambda_range, epochs).lambda_range
     base = {k: v for k, v in load_observer("geometry", root).meta["training"].items() if k in TRAINING_KEYS}
     want = {**base, "epochs": int(epochs)}
     saved = slow_observer(root)
