@@ -391,7 +391,8 @@ def test_cli_simulate_into_a_pipe_to_detect(model, tmp_path):
 def _tiny_long_spec():
     from kkl_fdi.longrun import LongRunSpec
     return LongRunSpec(hours_calib=120 / 3600, calib_record_hours=60 / 3600, hours_eval=60 / 3600,
-                       record_hours=60 / 3600, block_s=20.0, max_s=1.0, gumbel_s=5.0).validate()
+                       record_hours=60 / 3600, block_s=20.0, max_s=1.0, gumbel_s=5.0,
+                       tail_s=5.0).validate()
 
 
 def test_long_run_in_blocks_keeps_the_maxima_of_a_whole_record_run(model):
@@ -532,6 +533,33 @@ def test_cusum_detector_is_the_same_whole_in_blocks_and_online(cusum_model):
     np.testing.assert_allclose(np.stack([s.g for s in steps]), whole.g, atol=1e-3)
     with pytest.raises(ValueError, match="^cusum: sd"):
         Detector(obs, np.inf, np.inf, 1.0, cusum={"mu": 0.0, "sd": 0.0, "drift": 1.0, "h": 1.0})
+
+
+def test_long_run_cusum_drift_is_chosen_among_candidates_that_hold_the_detectors_own(cusum_model):
+    """The long-run records carry the CUSUM at every candidate drift; at the benchmark's drift it is the
+    detector's own g_i, and the drift saved for kkl-fdi detect is the one chosen per sensor."""
+    from kkl_fdi import longrun as L
+    from kkl_fdi.artifacts import load_thresholds
+    d, obs, summ, _ = cusum_model
+    ev = L.load_part(L.part_stem(d.parent, "eval"))
+    nus = ev["cusum"]["drifts"]
+    assert ev["g_nu_max"].shape == ev["g_max"].shape + (len(nus),)
+    np.testing.assert_allclose(ev["g_nu_max"][..., nus.index(ev["cusum"]["drift"])], ev["g_max"], rtol=1e-5,
+                               atol=1e-5)
+    assert np.all(np.diff(ev["g_nu_max"], axis=-1) <= 1e-6)          # a larger drift never sums more
+    ch = summ["cusum"]["drift_choice"]
+    assert len(ch["drift"]) == obs.system.n_y and set(ch["drift"]) <= set(nus)
+    assert load_thresholds(d, "daily")["cusum"]["drift"] == ch["drift"]
+
+
+def test_cusum_drift_is_one_number_or_one_per_sensor():
+    from kkl_fdi.fdi import check_cusum
+    c = check_cusum({"mu": 0.0, "sd": 1.0, "drift": [1.0, 1.5, 2.0], "h": 5.0}, 3)
+    assert c["drift"].tolist() == [1.0, 1.5, 2.0]
+    assert check_cusum({"mu": 0.0, "sd": 1.0, "drift": 1.0, "h": 5.0}, 3)["drift"].tolist() == [1.0] * 3
+    for bad in ([1.0, 2.0], -1.0, float("nan"), float("inf"), "x", None):
+        with pytest.raises(ValueError, match="^cusum: drift"):
+            check_cusum({"mu": 0.0, "sd": 1.0, "drift": bad, "h": 5.0}, 3)
 
 
 def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, capsys):

@@ -14,6 +14,8 @@ def test_spec_errors_name_the_parameter():
         L.LongRunSpec(targets_per_day=[1.0, -1.0]).validate()
     with pytest.raises(ValueError, match="gumbel_s"):
         L.LongRunSpec(gumbel_s=120.0, block_s=60.0).validate()
+    with pytest.raises(ValueError, match="tail_s"):
+        L.LongRunSpec(hours_calib=0.05, calib_record_hours=0.05, tail_s=60.0).validate()
 
 
 def test_records_split_each_part_into_records_of_at_most_the_stated_length():
@@ -76,3 +78,85 @@ def test_pick_a_calibration_or_refuse_with_the_list():
     assert L.pick(vals, 0.1)[0] == "0.1"
     with pytest.raises(ValueError, match=r"saved: 0.1, 1"):
         L.pick(vals, 5.0)
+
+
+def test_spec_refuses_bad_cusum_drifts():
+    for bad in ([], [1.0, -1.0], [2.0, 1.0], [1.0, float("nan")], 1.0):
+        with pytest.raises(ValueError, match="cusum_drifts"):
+            L.LongRunSpec(cusum_drifts=bad).validate()
+
+
+def _cusum_maxima(rng, n_bins, nu, excursion, n_rec=2):
+    """Per-second maxima of a standardised CUSUM g ← max(0, g + u − ν) on white N(0, 1) noise u whose mean
+    rises by ``excursion`` for one minute in every ten (a slow local bias of the residual)."""
+    from kkl_fdi.utils import lindley
+    n = 133                                  # samples per second, as the detector's
+    u = rng.standard_normal((n_bins * n, n_rec))
+    t = np.arange(n_bins * n) / n
+    u += excursion * ((t % 600) < 60)[:, None]
+    g = lindley(u - nu, 0.0)
+    return g.reshape(n_bins, n, n_rec).max(axis=1).T[:, :, None]          # (records, bins, 1)
+
+
+def test_tail_check_refuses_heavy_tails_and_added_up_excursions():
+    """The GEV shape of block maxima: a bounded (ξ = −0.2) sample passes, a Fréchet (ξ = +0.3) one does not; a
+    CUSUM on white noise has maxima near the Gumbel law (ξ ≈ 0), and one whose drift lies below slow
+    excursions of the mean adds them up: its maxima are far heavier-tailed."""
+    from scipy.stats import genextreme
+    rng = np.random.default_rng(1)
+    assert L.tail_check(genextreme.rvs(0.2, size=400, random_state=rng))["holds"]
+    heavy = L.tail_check(genextreme.rvs(-0.3, size=400, random_state=rng))
+    assert not heavy["holds"] and heavy["xi"] == pytest.approx(0.3, abs=0.12)
+    white = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 0.0), 60)[:, 0])
+    added = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 1.0), 60)[:, 0])
+    assert abs(white["xi"]) < 0.2 and not added["holds"] and added["xi"] > 0.6
+    with pytest.raises(ValueError, match="maxima"):
+        L.tail_check(np.ones(3))
+
+
+def test_drift_is_chosen_per_sensor_on_the_calibration_records():
+    """choose_drift takes, per sensor, the smallest candidate drift whose maxima are light-tailed: sensor 1
+    keeps the smallest, sensor 2 (heavy-tailed at the small drift) takes the next, sensor 3 (heavy at both)
+    the largest, marked as not holding; chosen_g picks each sensor's statistic."""
+    from scipy.stats import genextreme
+    rng = np.random.default_rng(2)
+    shapes = [(0.2, 0.2), (-0.4, 0.2), (-0.4, -0.4)]           # scipy's c = −ξ, per sensor and candidate
+    G = np.stack([np.stack([genextreme.rvs(c, size=(2, 300), random_state=rng) for c in cs], axis=-1)
+                  for cs in shapes], axis=2)                      # (B, bins, n_y = 3, D = 2)
+    part = {"g_nu_max": G, "cusum": {"drifts": [1.0, 3.0]}, "grid": {"bin_s": 1.0}}
+    spec = L.LongRunSpec(max_s=1.0, tail_s=1.0, cusum_drifts=[1.0, 3.0])
+    ch = L.choose_drift(part, spec)
+    assert ch["drift"] == [1.0, 3.0, 3.0] and ch["holds"] == [True, True, False]
+    g = L.chosen_g(part, ch["index"])
+    assert np.array_equal(g[..., 0], G[..., 0, 0]) and np.array_equal(g[..., 1], G[..., 1, 1])
+
+
+def _decisions(rows):
+    import pandas as pd
+    out = []
+    for method, n_ok, n_bad, n_fa in rows:          # n_ok isolated right, n_bad missed, n_fa of 10 fault-free
+        out += [{"method": method, "kind": "bias", "sensor": 1, "isolated": 1, "detected": True}] * n_ok
+        out += [{"method": method, "kind": "bias", "sensor": 1, "isolated": 0, "detected": False}] * n_bad
+        out += [{"method": method, "kind": "none", "sensor": 0, "isolated": 0, "detected": k < n_fa}
+                for k in range(10)]
+    d = pd.DataFrame(out)
+    return d.assign(multiplier=1.0, run=range(len(d)), fa=d["detected"] & (d["kind"] == "none"))
+
+
+def test_default_method_is_ranked_on_what_detect_runs():
+    """With the cost decisions (the daily thresholds on the benchmark's records), the default is ranked on them,
+    not on the benchmark's own thresholds; a method whose daily rate misses its target does not qualify."""
+    bench = _decisions([("geometry", 9, 1, 0), ("geometry-cusum-r", 5, 5, 0)])       # paper better here
+    cost = _decisions([("long-run, 1 per day", 4, 6, 0), ("CUSUM, 1 per day", 8, 2, 0)])
+    labels = {"paper": "long-run, 1 per day", "cusum-r": "CUSUM, 1 per day"}
+    one = {"per_day": 1.0, "per_day_95ci": [0.02, 5.6]}
+    ok = {"paper": one, "cusum-r": one}
+    assert L.choose_method(bench, "b", ok, 1.0)["default"] == "paper"
+    m = L.choose_method(bench, "b", ok, 1.0, cost=cost, cost_labels=labels)
+    assert m["default"] == "cusum-r" and m["ranked_on"] == "cost"
+    assert m["rates"]["cusum-r"]["isolation"] == pytest.approx(0.8)
+    assert m["rates"]["cusum-r"]["benchmark_isolation"] == pytest.approx(0.5)
+    bad = {**ok, "cusum-r": {"per_day": 14.0, "per_day_95ci": [8.0, 25.0]}}
+    assert L.choose_method(bench, "b", bad, 1.0, cost=cost, cost_labels=labels)["default"] == "paper"
+    with pytest.raises(ValueError, match="cost: no decisions"):
+        L.choose_method(bench, "b", ok, 1.0, cost=cost, cost_labels={**labels, "cusum-r": "nowhere"})

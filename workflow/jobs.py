@@ -431,7 +431,8 @@ def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None, slo
 LIMIT_KEYS = ("sigma", "n_twins", "n_noise", "t_end", "onset", "fa_per_run", "run_s", "seed")
 #: Parameters of notebook 10 that decide the long-run records and calibration, and its cost table.
 LONG_KEYS = ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record_hours", "block_s", "max_s",
-             "gumbel_s", "t_start", "targets_per_day", "default_per_day", "seed")
+             "gumbel_s", "t_start", "targets_per_day", "default_per_day", "cusum_drifts", "tail_s",
+             "seed")
 COST_KEYS = ("cost_seeds", "cost_fault_free")
 #: Parameters of notebook 01 that decide setup.json, and of notebook 02 that decide the datasets
 #: (kkl_fdi.book.pipeline.SETUP_KEYS, DATA_KEYS).

@@ -183,7 +183,7 @@ def _cusum_detector(a, model, obs, vals, explicit, per_day):
     det = Detector(obs, np.inf, np.inf, t_start, cusum={"mu": cu["mu"], "sd": cu["sd"], "drift": cu["drift"],
                                                         "h": cal["h"]})
     det.calibration = _daily_text(cal)
-    det.values = {"mu": list(cu["mu"]), "sd": list(cu["sd"]), "drift": cu["drift"], "h": list(cal["h"])}
+    det.values = {"mu": list(cu["mu"]), "sd": list(cu["sd"]), "drift": det.cusum["drift"].tolist(), "h": list(cal["h"])}
     return det
 
 

@@ -86,7 +86,8 @@ class FDIResult:
 
 
 def check_cusum(cusum: dict, n_y: int) -> dict:
-    """The CUSUM settings {'mu', 'sd', 'drift', 'h'} as arrays of n_y, checked (ValueError names the key)."""
+    """The CUSUM settings {'mu', 'sd', 'drift', 'h'} as arrays of n_y, checked (ValueError names the key). The
+    drift ν may be one number or one per sensor (the long-run calibration chooses it per sensor)."""
     out = {}
     for k in ("mu", "sd", "h"):
         if k not in cusum:
@@ -96,9 +97,14 @@ def check_cusum(cusum: dict, n_y: int) -> dict:
         if bad:
             raise ValueError(f"cusum: {k} must be {'finite' if k == 'mu' else '> 0'} per sensor, got {v}")
         out[k] = v
-    d = float(cusum.get("drift", np.nan))
-    if not d >= 0:
-        raise ValueError(f"cusum: drift must be ≥ 0, got {cusum.get('drift')}")
+    try:
+        d = np.broadcast_to(np.asarray(cusum.get("drift", np.nan), dtype=np.float64), (n_y,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(f"cusum: drift must be one number ≥ 0, or one per sensor, got {cusum.get('drift')!r}") \
+            from None
+    if not (np.all(np.isfinite(d)) and np.all(d >= 0)):
+        raise ValueError(f"cusum: drift must be finite and ≥ 0 (one number, or one per sensor), got "
+                         f"{cusum.get('drift')}")
     out["drift"] = d
     return out
 

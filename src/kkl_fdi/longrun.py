@@ -54,21 +54,34 @@ class LongRunSpec:
     t_start: float = 1.0                # decisions start here (the filter transient is over)
     targets_per_day: list = field(default_factory=lambda: [10.0, 1.0, 0.1])
     default_per_day: float = 1.0        # the calibration `kkl-fdi detect` uses unless told otherwise
+    cusum_drifts: list = field(default_factory=lambda: [1.0, 1.5, 2.0, 3.0])   # candidate CUSUM drifts ν (in s_i)
+    tail_s: float = 60.0                # block length of the CUSUM's tail check (choose_drift)
     seed: int = 0
 
     def validate(self) -> LongRunSpec:
         for name in ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record_hours", "block_s", "max_s",
-                     "gumbel_s"):
+                     "gumbel_s", "tail_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
         if not self.max_s <= self.gumbel_s <= self.block_s:
             raise ValueError(f"gumbel_s: need max_s ≤ gumbel_s ≤ block_s, got {self.max_s}, {self.gumbel_s}, "
                              f"{self.block_s}")
+        if not self.max_s <= self.tail_s:
+            raise ValueError(f"tail_s: need max_s ≤ tail_s, got {self.max_s}, {self.tail_s}")
+        n_rec, rec_s = self.records("calib")
+        if n_rec * math.floor(rec_s / self.tail_s + 1e-9) < 5:
+            raise ValueError(f"tail_s: the calibration records hold fewer than 5 blocks of {self.tail_s} s for the "
+                             f"CUSUM's tail check ({self.hours_calib} h in records of {self.calib_record_hours} h)")
         if not 0 <= self.t_start < self.gumbel_s:
             raise ValueError(f"t_start: must lie in [0, gumbel_s), got {self.t_start}")
         if not self.targets_per_day or any(not (math.isfinite(x) and x > 0) for x in self.targets_per_day):
             raise ValueError(f"targets_per_day: need positive false-alarm rates, got {self.targets_per_day}")
+        d = self.cusum_drifts
+        if (not isinstance(d, (list, tuple)) or not d or any(not (isinstance(x, (int, float)) and math.isfinite(x)
+                                                                  and x >= 0) for x in d)
+                or list(d) != sorted(set(d))):
+            raise ValueError(f"cusum_drifts: need increasing numbers ≥ 0 (candidate CUSUM drifts), got {d!r}")
         if not any(math.isclose(self.default_per_day, x) for x in self.targets_per_day):
             raise ValueError(f"default_per_day: {self.default_per_day} is not one of targets_per_day "
                              f"{self.targets_per_day}")
@@ -154,8 +167,11 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None, cusum: di
     the unmeasured states in each block (phases on the circle); ``drift`` (B, blocks), the mean of the
     unwrapped phases at the block's end; ``t_bin``, ``t_block`` (end times); and the timing (simulation,
     detection, samples; a batch's times are shared among its parts by their records). With ``cusum``
-    ({'mu', 'sd', 'drift'}), also ``g_max`` (B, bins, n_y), the maxima of the CUSUM statistics on r_i."""
+    ({'mu', 'sd', 'drift'}), also ``g_max`` (B, bins, n_y), the maxima of the CUSUM statistics on r_i, and
+    ``g_nu_max`` (B, bins, n_y, D), those of the same CUSUM with each candidate drift of ``spec.cusum_drifts``
+    (g_i ← max(0, g_i + (r_i − μ_i)/s_i − ν), from t_start on, as the detector computes it)."""
     from .fdi import Detector
+    from .utils import lindley
     spec.validate()
     parts = tuple(parts)
     system = obs.system
@@ -165,6 +181,8 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None, cusum: di
     det = Detector(obs, tau=np.inf, r_delta=np.inf, t_start=spec.t_start,
                    cusum=None if cusum is None else {**cusum, "h": np.inf})
     states = [det.state() for _ in range(B)]
+    nus = np.asarray(spec.cusum_drifts, dtype=np.float64) if cusum is not None else np.zeros(0)
+    g_nu = np.zeros((B, system.n_y, nus.size))          # the candidate CUSUMs' state, carried over blocks
     un = [j for j in range(system.n_x) if j not in system.measured]
     r_max, dr_max, g_max, e_rmse, e_max, drift = [], [], [], [], [], []
     t_sim = t_det = 0.0
@@ -179,7 +197,13 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None, cusum: di
             res = det.process(states[b], t, y[b])
             live = (res.t >= spec.t_start - 1e-12)[:, None]
             r, dr = np.where(live, res.r, 0.0), np.where(live, res.dr, 0.0)
-            gb.append(res.g if cusum is not None else r[:, :0])
+            gd = np.zeros((r.shape[0], system.n_y, nus.size))
+            if cusum is not None and live.any():
+                k0 = int(np.argmax(live[:, 0]))
+                u = (np.asarray(res.r[k0:], dtype=np.float64) - det.cusum["mu"]) / det.cusum["sd"]
+                gd[k0:] = lindley(u[:, :, None] - nus, g_nu[b])
+                g_nu[b] = gd[-1]
+            gb.append(np.concatenate([res.g if cusum is not None else r[:, :0], gd.reshape(r.shape[0], -1)], axis=1))
             e = res.x_hat[:, un] - x[b][:, un]
             if system.phase_symmetric:
                 e = wrap(e)
@@ -211,7 +235,10 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None, cusum: di
               "dr_max": np.concatenate(dr_max, axis=1).astype(np.float32),
               "err_rmse": np.array(e_rmse).T, "err_max": np.array(e_max).T, "drift": np.array(drift).T}
     if cusum is not None:
-        arrays["g_max"] = np.concatenate(g_max, axis=1).astype(np.float32)
+        G = np.concatenate(g_max, axis=1).astype(np.float32)
+        n_y = system.n_y
+        arrays["g_max"] = G[..., :n_y]
+        arrays["g_nu_max"] = G[..., n_y:].reshape(*G.shape[:2], n_y, nus.size)
     out, a = {}, 0
     for p, n in zip(parts, counts):
         g = grids[p]
@@ -221,8 +248,8 @@ def run_parts(obs, spec: LongRunSpec, parts, dt: float, progress=None, cusum: di
                              "samples": int(n * (g["n_samples"] + 1)), "records": n,
                              "record_s": float(g["n_samples"] * dt), "batch_records": B},
                   "grid": g, "dt": float(dt),
-                  "cusum": None if cusum is None else {k: np.asarray(v, dtype=np.float64).tolist()
-                                                       for k, v in cusum.items()}}
+                  "cusum": None if cusum is None else {**{k: np.asarray(v, dtype=np.float64).tolist()
+                                                          for k, v in cusum.items()}, "drifts": nus.tolist()}}
         a += n
     return out
 
@@ -269,12 +296,12 @@ def calibrate(part: dict, spec: LongRunSpec) -> dict:
             "extrapolation": {_key(x): DAY_S / x * 2 * n_y / (hours * 3600.0) for x in spec.targets_per_day}}
 
 
-def calibrate_cusum(part: dict, spec: LongRunSpec) -> dict:
-    """CUSUM thresholds h_i per target rate: Gumbel fits to block maxima of g_i, the target split evenly
-    over the sensors (g_i detects and isolates at once)."""
+def calibrate_cusum(part: dict, spec: LongRunSpec, g: np.ndarray | None = None) -> dict:
+    """CUSUM thresholds h_i per target rate: Gumbel fits to block maxima of g_i (``g``, default the
+    benchmark drift's ``g_max``), the target split evenly over the sensors (g_i detects and isolates at once)."""
     n_g = max(1, int(round(spec.gumbel_s / part["grid"]["bin_s"])))
     block_s = n_g * part["grid"]["bin_s"]
-    G = block_maxima(part["g_max"], n_g)
+    G = block_maxima(part["g_max"] if g is None else g, n_g)
     n_y = G.shape[1]
     out = {}
     for target in spec.targets_per_day:
@@ -284,9 +311,55 @@ def calibrate_cusum(part: dict, spec: LongRunSpec) -> dict:
     return out
 
 
-def count_cusum_events(part: dict, h) -> dict:
-    """False alarms of CUSUM thresholds h_i on fault-free records (episodes of some g_i > h_i)."""
-    e = (part["g_max"] > np.asarray(h, dtype=np.float64)).any(axis=-1)
+def tail_check(maxima: np.ndarray) -> dict:
+    """Are these block maxima light-tailed, as the Gumbel extrapolation of :func:`gumbel_threshold`
+    assumes? A generalised extreme-value law is fitted (maximum likelihood, from the Gumbel fit; Coles,
+    2001, ch. 3): its shape ξ = 0 is the Gumbel law, ξ < 0 a bounded tail, ξ > 0 a heavy (Fréchet) tail,
+    whose rare levels lie far above the Gumbel extrapolation. A CUSUM whose drift lies below the
+    residual's slow local excursions adds them up for minutes, and its maxima are heavy-tailed. Holds
+    when the fitted ξ ≤ 0."""
+    from scipy.stats import genextreme, gumbel_r
+    m = np.asarray(maxima, dtype=np.float64)
+    if m.size < 5:
+        raise ValueError(f"maxima: need at least 5 block maxima for a fit, got {m.size}")
+    loc, scale = gumbel_r.fit(m)
+    c, loc, scale = genextreme.fit(m, 0.0, loc=loc, scale=scale)
+    xi = float(-c)                                      # scipy's shape c is −ξ
+    return {"xi": xi, "loc": float(loc), "scale": float(scale), "blocks": int(m.size),
+            "largest": float(m.max()), "holds": bool(xi <= 0)}
+
+
+def choose_drift(part: dict, spec: LongRunSpec) -> dict:
+    """The long-run CUSUM's drift ν_i per sensor, from the calibration records only: the smallest candidate
+    of ``spec.cusum_drifts`` whose maxima of g_i over blocks of ``spec.tail_s`` seconds (the residual's slow
+    excursions last minutes) pass :func:`tail_check` (the light tail that the Gumbel extrapolation to a day
+    assumes). A sensor where none passes takes the largest, marked
+    ``holds = False``. A smaller ν detects a smaller mean shift of r_i sooner (Page's CUSUM, ν half the
+    shift it is tuned for; Basseville & Nikiforov 1993, §2.2); a ν below the residual's slow local
+    excursions makes g_i add them up for minutes. Returns {'drift': [ν_i], 'index': [j_i], 'holds': [bool],
+    'checks': [[tail_check per candidate] per sensor]}."""
+    n_g = max(1, int(round(spec.tail_s / part["grid"]["bin_s"])))
+    G = part["g_nu_max"]
+    nus = list(part["cusum"]["drifts"])
+    checks, index = [], []
+    for i in range(G.shape[2]):
+        ci = [tail_check(block_maxima(G[:, :, i, j:j + 1], n_g)[:, 0]) for j in range(len(nus))]
+        checks.append(ci)
+        index.append(next((j for j, c in enumerate(ci) if c["holds"]), len(nus) - 1))
+    return {"drift": [float(nus[j]) for j in index], "index": index, "checks": checks,
+            "holds": [bool(checks[i][j]["holds"]) for i, j in enumerate(index)]}
+
+
+def chosen_g(part: dict, index) -> np.ndarray:
+    """The maxima of g_i at drift index j_i per sensor: (B, bins, n_y) out of ``g_nu_max``."""
+    G = part["g_nu_max"]
+    return np.stack([G[:, :, i, j] for i, j in enumerate(index)], axis=-1)
+
+
+def count_cusum_events(part: dict, h, g: np.ndarray | None = None) -> dict:
+    """False alarms of CUSUM thresholds h_i on fault-free records (episodes of some g_i > h_i; ``g`` the
+    maxima of the statistics, default the benchmark drift's ``g_max``)."""
+    e = ((part["g_max"] if g is None else g) > np.asarray(h, dtype=np.float64)).any(axis=-1)
     hours = e.shape[0] * part["timing"]["record_s"] / 3600.0
     return {"hours": hours, **_alarm_rate(episodes(e), hours)}
 
@@ -345,7 +418,7 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
     benchmark's scenario grid at noise ``sigma`` (:mod:`kkl_fdi.benchmark`, its default grid and seeds:
     the first ``n_seeds`` seeds of every cell and the first ``n_fault_free`` fault-free records are the
     benchmark page's own records). ``cusum_settings`` ({label: {'mu', 'sd', 'drift', 'h'}}) adds CUSUM
-    detectors on r_i. Returns (decisions, monitored seconds per record)."""
+    detectors on r_i (a per-sensor ``drift`` allowed). Returns (decisions, monitored seconds per record)."""
     import pandas as pd
 
     from . import benchmark as bm
@@ -394,7 +467,7 @@ def save_part(part: dict, stem, spec: LongRunSpec, observer: dict) -> None:
     from .artifacts import atomic_write_bytes, atomic_write_json
     stem = Path(stem)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: part[k] for k in ARRAYS + ("g_max",) if k in part})
+    np.savez_compressed(buf, **{k: part[k] for k in ARRAYS + ("g_max", "g_nu_max") if k in part})
     blob = buf.getvalue()
     atomic_write_bytes(stem.with_suffix(".npz"), blob)
     meta = {k: part.get(k) for k in ("part", "timing", "grid", "dt", "cusum")}
@@ -417,7 +490,7 @@ def load_part(stem, spec: LongRunSpec | None = None, observer: dict | None = Non
     if observer is not None and meta["observer"].get("weights_sha256") != observer.get("weights_sha256"):
         raise ValueError(f"long-run part {stem}: made with another observer; rerun it")
     with np.load(npz) as z:
-        arrays = {k: z[k] for k in ARRAYS + ("g_max",) if k in z.files}
+        arrays = {k: z[k] for k in ARRAYS + ("g_max", "g_nu_max") if k in z.files}
     return {**meta, **arrays}
 
 
@@ -433,9 +506,20 @@ def summarize(calib: dict, evalp: dict, spec: LongRunSpec, short: dict) -> dict:
     if "g_max" in calib and "g_max" in evalp:
         if calib.get("cusum") != evalp.get("cusum"):
             raise ValueError("cusum: the calibration and validation parts used other CUSUM settings; rerun them")
-        cc = calibrate_cusum(calib, spec)
-        out["cusum"] = {"settings": calib["cusum"], "calibration": cc,
-                        "validation": {k: count_cusum_events(evalp, c["h"]) for k, c in cc.items()}}
+        cb = calibrate_cusum(calib, spec)
+        bench = {"drift": calib["cusum"]["drift"], "calibration": cb,
+                 "validation": {k: count_cusum_events(evalp, c["h"]) for k, c in cb.items()}}
+        if "g_nu_max" in calib and "g_nu_max" in evalp:
+            ch = choose_drift(calib, spec)
+            cc = calibrate_cusum(calib, spec, chosen_g(calib, ch["index"]))
+            ge = chosen_g(evalp, ch["index"])
+            val = {k: count_cusum_events(evalp, c["h"], ge) for k, c in cc.items()}
+            settings = {**calib["cusum"], "drift": ch["drift"]}
+            del settings["drifts"]
+        else:                               # records of an older build: the benchmark's drift
+            ch, cc, val, settings = None, cb, bench["validation"], calib["cusum"]
+        out["cusum"] = {"settings": settings, "drift_choice": ch, "calibration": cc, "validation": val,
+                        "benchmark_drift": bench}
     return out
 
 
@@ -466,25 +550,45 @@ def daily_values(summary: dict) -> dict:
 CLI_METHODS = {"paper": "geometry", "cusum-r": "geometry-cusum-r"}
 
 
-def choose_method(dec, label: str, validation: dict | None = None, target: float | None = None) -> dict:
+def _rates(dec, names: dict):
+    """Isolation accuracy and detection over the faulty records, false alarms per fault-free record, of
+    the methods ``names`` ({method in ``dec``: the name to give it}), at multiplier 1."""
+    import pandas as pd
+    one = dec[(dec["multiplier"] == 1.0) & dec["method"].isin(list(names))]
+    d = one[one["kind"] != "none"]
+    rates = d.assign(ok=d["isolated"] == d["sensor"]).groupby("method").agg(
+        isolation=("ok", "mean"), detection=("detected", "mean"), runs=("run", "size"))
+    free = one[one["kind"] == "none"].groupby("method")["fa"].mean()
+    rates = rates.join(pd.Series(free, name="fa_runs"))
+    rates.index = [names[m] for m in rates.index]
+    return rates
+
+
+def choose_method(dec, label: str, validation: dict | None = None, target: float | None = None,
+                  cost=None, cost_labels: dict | None = None) -> dict:
     """The detector that ``kkl-fdi detect`` uses by default, of the methods it offers (:data:`CLI_METHODS`).
 
     A method qualifies when its default long-run thresholds hold their target on the validation records:
     the 95 % interval of its measured false alarms per day reaches down to ``target`` (``validation``:
     {method: {'per_day', 'per_day_95ci'}}; without it every method qualifies). Of those, the default is
-    the one with the highest isolation accuracy over every faulty record of the benchmark run ``label``
-    (then detection), at the benchmark's calibrated thresholds; when none qualifies, the one with the
-    fewest false alarms per day."""
-    import pandas as pd
-    d = dec[(dec["multiplier"] == 1.0) & (dec["kind"] != "none") & dec["method"].isin(list(CLI_METHODS.values()))]
-    if d.empty:
-        raise ValueError(f"benchmark {label}: has none of the methods {sorted(CLI_METHODS.values())}")
+    the one with the highest isolation accuracy over every faulty record (then detection): with ``cost``
+    (decisions of :func:`cost_of_thresholds`, ``cost_labels`` {method: its setting there}), at the default
+    long-run thresholds, the detector that ``kkl-fdi detect`` runs; else on the benchmark run ``label`` at
+    the benchmark's calibrated thresholds. When none qualifies, the one with the fewest false alarms per
+    day. The benchmark's rates are reported beside the cost's either way."""
     name = {v: k for k, v in CLI_METHODS.items()}
-    rates = d.assign(ok=d["isolated"] == d["sensor"]).groupby("method").agg(
-        isolation=("ok", "mean"), detection=("detected", "mean"), runs=("run", "size"))
-    free = dec[(dec["multiplier"] == 1.0) & (dec["kind"] == "none")].groupby("method")["fa"].mean()
-    rates = rates.join(pd.Series(free, name="fa_runs"))
-    rates.index = [name[m] for m in rates.index]
+    bench = _rates(dec, name)
+    if bench.empty:
+        raise ValueError(f"benchmark {label}: has none of the methods {sorted(CLI_METHODS.values())}")
+    if cost is not None:
+        rates = _rates(cost, {v: k for k, v in cost_labels.items()})
+        missing = sorted(set(cost_labels) - set(rates.index))
+        if missing:
+            raise ValueError(f"cost: no decisions of the setting(s) {[cost_labels[m] for m in missing]}")
+        for c in ("isolation", "detection", "fa_runs"):
+            rates[f"benchmark_{c}"] = bench[c].reindex(rates.index)
+    else:
+        rates = bench
     if validation is not None:
         rates["per_day"] = [validation[m]["per_day"] if m in validation else float("inf") for m in rates.index]
         rates["holds_target"] = [m in validation and validation[m]["per_day_95ci"][0] <= target for m in rates.index]
@@ -493,9 +597,12 @@ def choose_method(dec, label: str, validation: dict | None = None, target: float
     ok = rates[rates["holds_target"]]
     best = (ok.sort_values(["isolation", "detection"], ascending=False).index[0] if len(ok)
             else rates.sort_values("per_day").index[0])
-    return {"default": str(best), "benchmark": label, "target_per_day": target,
+    where = ("on the benchmark's records at the default long-run thresholds" if cost is not None else
+             "on the benchmark at its calibrated thresholds")
+    return {"default": str(best), "benchmark": label, "target_per_day": target, "ranked_on": "cost" if cost is not None
+            else "benchmark",
             "rule": "of the methods whose long-run thresholds hold their daily target on the validation records, "
-                    "the highest isolation accuracy (then detection) over all faulty records of the benchmark",
+                    f"the highest isolation accuracy (then detection) over all faulty records, {where}",
             "rates": {m: {c: (bool(v) if c == "holds_target" else float(v)) for c, v in r.items()}
                       for m, r in rates.iterrows()}}
 
@@ -554,8 +661,11 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
         val = {"paper": summ["validation"][k]["any"]}
         if "cusum" in summ:
             val["cusum-r"] = summ["cusum"]["validation"][k]
+        labels = {"paper": f"long-run, {spec.default_per_day:g} per day"}
+        if "cusum" in summ:
+            labels["cusum-r"] = f"CUSUM on r, long-run, {spec.default_per_day:g} per day"
         summ["method"] = choose_method(load_results(Path(root) / "benchmark", bench)["decisions"], bench, val,
-                                       spec.default_per_day)
+                                       spec.default_per_day, cost=dec, cost_labels=labels)
     summ["cost"] = {"seconds": time.perf_counter() - t0, "monitored_s": monitored, "seeds": int(cost_seeds),
                     "fault_free": int(cost_fault_free), "settings": list(settings)}
     summ["spec"] = spec.to_dict()

@@ -56,6 +56,7 @@
   record_hours: 0.02
   calib_record_hours: 0.02
   block_s: 20.0
+  tail_s: 10.0
   cost_seeds: 1
   cost_fault_free: 10
 11_limit:
