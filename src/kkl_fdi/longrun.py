@@ -418,7 +418,9 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
     benchmark's scenario grid at noise ``sigma`` (:mod:`kkl_fdi.benchmark`, its default grid and seeds:
     the first ``n_seeds`` seeds of every cell and the first ``n_fault_free`` fault-free records are the
     benchmark page's own records). ``cusum_settings`` ({label: {'mu', 'sd', 'drift', 'h'}}) adds CUSUM
-    detectors on r_i (a per-sensor ``drift`` allowed). Returns (decisions, monitored seconds per record)."""
+    detectors on r_i (a per-sensor ``drift`` allowed). Returns (decisions, monitored seconds per record); the
+    decisions carry ``first_alarm``, the time of each record's first detection alarm (NaN for none), which
+    shows when a fault-free record's false alarm came: a record is a start of the observer."""
     import pandas as pd
 
     from . import benchmark as bm
@@ -436,16 +438,23 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
             hI = np.full(obs.system.n_y, float(r_delta))
             dec = bm.evaluate_method(src["r_geometry"], src["dr_geometry"], np.asarray(tau, float), hI, t, part, spec)
             dec.insert(0, "method", label)
-            out.append(dec)
+            out.append(dec.assign(first_alarm=_first_alarm(src["r_geometry"], np.asarray(tau, float), t, spec.t_start)))
         start = int(np.argmax(t >= spec.t_start - 1e-12))
         for label, c in (cusum_settings or {}).items():
-            g = bm.cusum(src["r_geometry"], c["mu"], c["sd"], c["drift"], start)
+            g = bm.cusum(src["r_geometry"], c["mu"], c["sd"], np.asarray(c["drift"], float), start)
             h = np.asarray(c["h"], float)
             dec = bm.evaluate_method(g, g, h, h, t, part, spec)
             dec.insert(0, "method", label)
-            out.append(dec)
+            out.append(dec.assign(first_alarm=_first_alarm(g, h, t, spec.t_start)))
     dec = pd.concat(out, ignore_index=True).merge(rows_all, on="run")
     return bm.with_classes(dec), spec.t_end - spec.t_start
+
+
+def _first_alarm(D: np.ndarray, h: np.ndarray, t: np.ndarray, t_start: float) -> np.ndarray:
+    """Per record of (B, T, n_y) statistics: the time of the first sample from t_start on where some
+    D_i > h_i (the benchmark's detection rule), NaN where there is none."""
+    hit = ((D / h).max(-1) > 1.0) & (t >= t_start - 1e-12)[None]
+    return np.where(hit.any(axis=1), t[np.argmax(hit, axis=1)], np.nan)
 
 
 # ----------------------------------------------------------------------------------- artefacts
