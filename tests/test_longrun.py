@@ -110,8 +110,9 @@ def test_tail_check_refuses_heavy_tails_and_added_up_excursions():
     white = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 0.0), 60)[:, 0])
     added = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 1.0), 60)[:, 0])
     assert abs(white["xi"]) < 0.2 and not added["holds"] and added["xi"] > 0.6
-    with pytest.raises(ValueError, match="maxima"):
-        L.tail_check(np.ones(3))
+    for bad in (np.ones(3), np.zeros(50), np.r_[np.ones(9), np.nan]):
+        with pytest.raises(ValueError, match="^maxima"):
+            L.tail_check(bad)
 
 
 def test_drift_is_chosen_per_sensor_on_the_calibration_records():

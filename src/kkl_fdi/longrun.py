@@ -322,6 +322,9 @@ def tail_check(maxima: np.ndarray) -> dict:
     m = np.asarray(maxima, dtype=np.float64)
     if m.size < 5:
         raise ValueError(f"maxima: need at least 5 block maxima for a fit, got {m.size}")
+    if not np.all(np.isfinite(m)) or np.ptp(m) == 0:
+        raise ValueError(f"maxima: need finite block maxima that vary for a tail fit, got {m.size} from "
+                         f"{m.min()} to {m.max()}")
     loc, scale = gumbel_r.fit(m)
     c, loc, scale = genextreme.fit(m, 0.0, loc=loc, scale=scale)
     xi = float(-c)                                      # scipy's shape c is −ξ
@@ -631,6 +634,11 @@ def pick(values: dict, per_day: float | None) -> tuple[str, dict]:
                      "targets_per_day to add one)")
 
 
+def setting_label(method: str, per_day: float) -> str:
+    """The name of a long-run setting of ``kkl-fdi detect --method`` in the cost table (``longrun/cost.csv.gz``)."""
+    return {"paper": "long-run", "cusum-r": "CUSUM on r, long-run"}[method] + f", {float(per_day):g} per day"
+
+
 def short_thresholds(obs_dir) -> dict:
     """The 30-s calibration that ``kkl-fdi detect`` used before (τ_emp of notebook 04, r_Δ of notebook 05)."""
     from .artifacts import load_thresholds
@@ -656,12 +664,12 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     t0 = time.perf_counter()
     settings = {"30-s calibration (τ_emp, r_Δ)": (short["tau"], short["r_delta"])}
     for c in summ["calibration"]["calibrations"].values():
-        settings[f"long-run, {c['false_alarms_per_day']:g} per day"] = (c["tau"], c["r_delta"])
+        settings[setting_label("paper", c["false_alarms_per_day"])] = (c["tau"], c["r_delta"])
     cus = {}
     if "cusum" in summ:
         st = summ["cusum"]["settings"]
         for c in summ["cusum"]["calibration"].values():
-            cus[f"CUSUM on r, long-run, {c['false_alarms_per_day']:g} per day"] = {**st, "h": c["h"]}
+            cus[setting_label("cusum-r", c["false_alarms_per_day"])] = {**st, "h": c["h"]}
     dec, monitored = cost_of_thresholds(obs, settings, spec.sigma, cost_seeds, cost_fault_free, spec.seed, cus)
     settings = {**settings, **cus}
     if bench is not None:
@@ -670,9 +678,7 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
         val = {"paper": summ["validation"][k]["any"]}
         if "cusum" in summ:
             val["cusum-r"] = summ["cusum"]["validation"][k]
-        labels = {"paper": f"long-run, {spec.default_per_day:g} per day"}
-        if "cusum" in summ:
-            labels["cusum-r"] = f"CUSUM on r, long-run, {spec.default_per_day:g} per day"
+        labels = {m: setting_label(m, spec.default_per_day) for m in val}
         summ["method"] = choose_method(load_results(Path(root) / "benchmark", bench)["decisions"], bench, val,
                                        spec.default_per_day, cost=dec, cost_labels=labels)
     summ["cost"] = {"seconds": time.perf_counter() - t0, "monitored_s": monitored, "seeds": int(cost_seeds),
