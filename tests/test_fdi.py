@@ -588,6 +588,16 @@ def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, caps
     th = json.loads(thresholds_path(other, "daily").read_text())
     th["config"]["observer"]["weights_sha256"] = "0" * 64
     thresholds_path(other, "daily").write_text(json.dumps(th))
+    broken = tmp_path / "broken"             # a CUSUM calibration with one drift too few: refused, named
+    shutil.copytree(d, broken)
+    th = json.loads(thresholds_path(broken, "daily").read_text())
+    th["values"]["cusum"]["drift"] = th["values"]["cusum"]["drift"][:-1] if isinstance(
+        th["values"]["cusum"]["drift"], list) else [1.0, 2.0]
+    thresholds_path(broken, "daily").write_text(json.dumps(th))
+    assert main(["detect", str(src), "-o", str(out), "--model", str(broken), "--method", "cusum-r"]) == 2
+    err = capsys.readouterr().err
+    assert "CUSUM calibration in" in err and "drift" in err and err.count("\n") == 1, err
+    assert not out.exists()
     nowhere = str(tmp_path / "nowhere")     # the method is refused before the model folder is looked at
     for argv, msg in ((["--method", "kalman", "--model", nowhere], "--method: unknown method 'kalman'"),
                       (["--method", "cusum-r", "--model", str(model[0])], "no long-run CUSUM calibration"),

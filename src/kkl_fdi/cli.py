@@ -179,9 +179,14 @@ def _cusum_detector(a, model, obs, vals, explicit, per_day):
         _, cal = pick({"calibrations": cu["calibrations"], "default": vals["default"]}, per_day)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    t_start = float(cu.get("t_start", 1.0))
-    det = Detector(obs, np.inf, np.inf, t_start, cusum={"mu": cu["mu"], "sd": cu["sd"], "drift": cu["drift"],
-                                                        "h": cal["h"]})
+    try:
+        t_start = float(cu.get("t_start", 1.0))
+        det = Detector(obs, np.inf, np.inf, t_start, cusum={"mu": cu["mu"], "sd": cu["sd"], "drift": cu["drift"],
+                                                            "h": cal["h"]})
+    except (KeyError, TypeError, ValueError) as e:
+        from .artifacts import thresholds_path
+        raise CLIError(f"--method cusum-r: the CUSUM calibration in {thresholds_path(model, 'daily')} is unusable "
+                       f"({type(e).__name__}: {e}); rerun notebooks/10_long_horizon.ipynb") from None
     det.calibration = _daily_text(cal)
     det.values = {"mu": list(cu["mu"]), "sd": list(cu["sd"]), "drift": det.cusum["drift"].tolist(), "h": list(cal["h"])}
     return det
