@@ -161,3 +161,21 @@ def test_default_method_is_ranked_on_what_detect_runs():
     assert L.choose_method(bench, "b", bad, 1.0, cost=cost, cost_labels=labels)["default"] == "paper"
     with pytest.raises(ValueError, match="cost: no decisions"):
         L.choose_method(bench, "b", ok, 1.0, cost=cost, cost_labels={**labels, "cusum-r": "nowhere"})
+
+
+def test_starts_raise_the_cusum_thresholds_and_the_validation_is_counted_again():
+    """with_start raises each h_i to the largest g_i over the starts where that is higher, keeps the daily
+    fit's h_i beside, and recounts the validation with the raised h_i (fewer alarms, never more)."""
+    rng = np.random.default_rng(3)
+    g_nu = rng.uniform(0.0, 2.0, (2, 600, 2, 2)).astype(np.float32)
+    g_nu[0, 100, 1, 1] = 9.0                                    # one excursion on sensor 2 at the chosen drift
+    evalp = {"g_nu_max": g_nu, "timing": {"record_s": 600.0}}
+    cu = {"drift_choice": {"index": [0, 1]},
+          "calibration": {"1": {"false_alarms_per_day": 1.0, "h": [5.0, 5.0]}},
+          "validation": {"1": {"alarms": 99}}}
+    out = L.with_start(cu, np.array([[4.0, 3.0], [4.5, 9.5]]), evalp)
+    c = out["calibration"]["1"]
+    assert c["h"] == [5.0, 9.5] and c["h_daily"] == [5.0, 5.0] and c["h_start"] == [4.5, 9.5]
+    assert out["validation"]["1"]["alarms"] == 0 and out["starts"]["records"] == 2
+    low = L.with_start(cu, np.array([[1.0, 1.0]]), evalp)
+    assert low["calibration"]["1"]["h"] == [5.0, 5.0] and low["validation"]["1"]["alarms"] >= 1

@@ -453,6 +453,43 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
     return bm.with_classes(dec), spec.t_end - spec.t_start
 
 
+def start_maxima(obs, cusum: dict, bench_spec: dict) -> np.ndarray:
+    """The largest CUSUM statistic g_i from t_start on, per fault-free calibration record of a benchmark run
+    (its ``spec``, the records its own thresholds are calibrated on, seeds apart from its evaluation
+    records and from the long records): (n_calib, n_y). Each record is a start of the observer, from a
+    point of the initial-condition box, a regime that long operation visits only once."""
+    from . import benchmark as bm
+    system = obs.system
+    spec = bm.BenchmarkSpec.from_parameters(bench_spec).validate(system.n_y)
+    rows = bm.calibration_rows(spec)
+    dt = float(obs.meta["dt"])
+    out = []
+    for i in range(0, len(rows), spec.chunk):
+        t, y, _ = bm.simulate_records(system, spec, rows.iloc[i:i + spec.chunk], dt, stream=1, n_total=spec.n_calib)
+        src = bm.sources({"geometry": obs}, system, t, y, spec, {"r_geometry"})
+        start = int(np.argmax(t >= spec.t_start - 1e-12))
+        g = bm.cusum(src["r_geometry"], cusum["mu"], cusum["sd"], np.asarray(cusum["drift"], float), start)
+        out.append(g[:, start:].max(axis=1))
+    return np.concatenate(out)
+
+
+def with_start(cu: dict, maxima: np.ndarray, evalp: dict) -> dict:
+    """The CUSUM calibration ``cu`` (of :func:`summarize`) with each h_i raised to at least the largest g_i
+    over the starts ``maxima`` (:func:`start_maxima`; the benchmark's own rule for its thresholds), so that
+    a start raises no more false alarms than the benchmark's calibrated rate; the daily fit's h_i and the
+    starts' are kept beside, and the validation is counted again with the raised h_i."""
+    m = np.asarray(maxima, dtype=np.float64).max(axis=0)
+    ch = cu.get("drift_choice")
+    ge = chosen_g(evalp, ch["index"]) if ch is not None else None
+    cal, val = {}, {}
+    for k, c in cu["calibration"].items():
+        h = np.maximum(np.asarray(c["h"], dtype=np.float64), m)
+        cal[k] = {**c, "h": h.tolist(), "h_daily": list(c["h"]), "h_start": m.tolist()}
+        val[k] = count_cusum_events(evalp, h, ge)
+    return {**cu, "calibration": cal, "validation": val, "starts": {"records": int(len(maxima)),
+                                                                      "largest": m.tolist()}}
+
+
 def _first_alarm(D: np.ndarray, h: np.ndarray, t: np.ndarray, t_start: float) -> np.ndarray:
     """Per record of (B, T, n_y) statistics: the time of the first sample from t_start on where some
     D_i > h_i (the benchmark's detection rule), NaN where there is none."""
@@ -662,6 +699,10 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     short = short_thresholds(obs_dir)
     summ = summarize(calib, evalp, spec, short)
     t0 = time.perf_counter()
+    if "cusum" in summ and bench is not None:
+        import json
+        b = json.loads((Path(root) / "benchmark" / bench / "calibration.json").read_text())["spec"]
+        summ["cusum"] = with_start(summ["cusum"], start_maxima(obs, summ["cusum"]["settings"], b), evalp)
     settings = {"30-s calibration (τ_emp, r_Δ)": (short["tau"], short["r_delta"])}
     for c in summ["calibration"]["calibrations"].values():
         settings[setting_label("paper", c["false_alarms_per_day"])] = (c["tau"], c["r_delta"])
