@@ -431,12 +431,8 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
     rows_all = bm.scenarios(spec, obs.system.n_y)
     keep = np.where(rows_all["kind"] == "none", rows_all["rep"] < n_fault_free, rows_all["rep"] < n_seeds)
     rows = rows_all[keep]
-    dt = float(obs.meta["dt"])
     out = []
-    for i in range(0, len(rows), spec.chunk):
-        part = rows.iloc[i:i + spec.chunk]
-        t, y, _ = bm.simulate_records(obs.system, spec, part, dt, stream=2, n_total=len(rows_all))
-        src = bm.sources({"geometry": obs}, obs.system, t, y, spec, {"r_geometry", "dr_geometry"})
+    for part, t, src in _geometry_records(obs, spec, rows, 2, len(rows_all), {"r_geometry", "dr_geometry"}):
         for label, (tau, r_delta) in settings.items():
             hI = np.full(obs.system.n_y, float(r_delta))
             dec = bm.evaluate_method(src["r_geometry"], src["dr_geometry"], np.asarray(tau, float), hI, t, part, spec)
@@ -453,20 +449,26 @@ def cost_of_thresholds(obs, settings: dict, sigma: float = 0.02, n_seeds: int = 
     return bm.with_classes(dec), spec.t_end - spec.t_start
 
 
+def _geometry_records(obs, spec, rows, stream: int, n_total: int, need: set):
+    """The benchmark's records ``rows`` (of ``n_total`` in its ``stream``), in batches of ``spec.chunk``,
+    with the geometry observer's residual sources ``need``: yields (rows of the batch, t, sources)."""
+    from . import benchmark as bm
+    dt = float(obs.meta["dt"])
+    for i in range(0, len(rows), spec.chunk):
+        part = rows.iloc[i:i + spec.chunk]
+        t, y, _ = bm.simulate_records(obs.system, spec, part, dt, stream=stream, n_total=n_total)
+        yield part, t, bm.sources({"geometry": obs}, obs.system, t, y, spec, need)
+
+
 def start_maxima(obs, cusum: dict, bench_spec: dict) -> np.ndarray:
     """The largest CUSUM statistic g_i from t_start on, per fault-free calibration record of a benchmark run
     (its ``spec``, the records its own thresholds are calibrated on, seeds apart from its evaluation
     records and from the long records): (n_calib, n_y). Each record is a start of the observer, from a
     point of the initial-condition box, a regime that long operation visits only once."""
     from . import benchmark as bm
-    system = obs.system
-    spec = bm.BenchmarkSpec.from_parameters(bench_spec).validate(system.n_y)
-    rows = bm.calibration_rows(spec)
-    dt = float(obs.meta["dt"])
+    spec = bm.BenchmarkSpec.from_parameters(bench_spec).validate(obs.system.n_y)
     out = []
-    for i in range(0, len(rows), spec.chunk):
-        t, y, _ = bm.simulate_records(system, spec, rows.iloc[i:i + spec.chunk], dt, stream=1, n_total=spec.n_calib)
-        src = bm.sources({"geometry": obs}, system, t, y, spec, {"r_geometry"})
+    for _, t, src in _geometry_records(obs, spec, bm.calibration_rows(spec), 1, spec.n_calib, {"r_geometry"}):
         start = int(np.argmax(t >= spec.t_start - 1e-12))
         g = bm.cusum(src["r_geometry"], cusum["mu"], cusum["sd"], np.asarray(cusum["drift"], float), start)
         out.append(g[:, start:].max(axis=1))
@@ -700,8 +702,7 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     summ = summarize(calib, evalp, spec, short)
     t0 = time.perf_counter()
     if "cusum" in summ and bench is not None:
-        import json
-        b = json.loads((Path(root) / "benchmark" / bench / "calibration.json").read_text())["spec"]
+        b = bench_calibration(root, bench)["spec"]
         summ["cusum"] = with_start(summ["cusum"], start_maxima(obs, summ["cusum"]["settings"], b), evalp)
     settings = {"30-s calibration (τ_emp, r_Δ)": (short["tau"], short["r_delta"])}
     for c in summ["calibration"]["calibrations"].values():
@@ -733,14 +734,20 @@ def gather(root, obs, obs_dir, spec: LongRunSpec, cost_seeds: int, cost_fault_fr
     return summ
 
 
-def cusum_from_benchmark(root, label: str, method: str = "geometry-cusum-r") -> dict:
-    """{'mu', 'sd', 'drift'} of the benchmark's CUSUM on r_i: its standardisation on the fault-free
-    calibration records of run ``label`` (``root/benchmark/<label>/calibration.json``)."""
+def bench_calibration(root, label: str) -> dict:
+    """The saved calibration of benchmark run ``label`` (``root/benchmark/<label>/calibration.json``)."""
     import json
     from pathlib import Path
 
     from .artifacts import require
-    d = json.loads(require(Path(root) / "benchmark" / label / "calibration.json", "benchmark calibration").read_text())
+    path = Path(root) / "benchmark" / label / "calibration.json"
+    return json.loads(require(path, "benchmark calibration").read_text())
+
+
+def cusum_from_benchmark(root, label: str, method: str = "geometry-cusum-r") -> dict:
+    """{'mu', 'sd', 'drift'} of the benchmark's CUSUM on r_i: its standardisation on the fault-free
+    calibration records of run ``label`` (:func:`bench_calibration`)."""
+    d = bench_calibration(root, label)
     if method not in d["calibration"]:
         raise ValueError(f"benchmark {label}: its calibration has no method {method!r}")
     c = d["calibration"][method]["D"]
