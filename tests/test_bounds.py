@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from kkl_fdi import KKLObserver, ObserverDesign, artifacts, bounds, lipschitz
+from kkl_fdi import KKLObserver, ObserverDesign, bounds, lipschitz, thresholds
 from kkl_fdi.data import generate
 from kkl_fdi.models import mlp
 from kkl_fdi.training import train
@@ -107,13 +107,13 @@ def test_thresholds_bad_input_and_config_refusal(system, design, tmp_path):
     with pytest.raises(ValueError, match="w_bar"):
         bounds.detection_constants(obs, ds, ds, lip, 0.1, -1.0)
     with pytest.raises(ValueError, match="directory"):
-        artifacts.save_thresholds(tmp_path / "nowhere", "detection", {}, {})
+        thresholds.save_thresholds(tmp_path / "nowhere", "detection", {}, {})
     obs.save(tmp_path / "obs")
-    artifacts.save_thresholds(tmp_path / "obs", "detection", {"tau": [1.0]}, {"sigma_v": 0.02})
-    artifacts.save_thresholds(tmp_path / "obs", "isolation", {"r_delta": 3.0}, {"t_c": 1.0})
-    assert artifacts.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.02}) == {"tau": [1.0]}
-    assert artifacts.load_thresholds(tmp_path / "obs", "isolation")["r_delta"] == 3.0
+    thresholds.save_thresholds(tmp_path / "obs", "detection", {"tau": [1.0]}, {"sigma_v": 0.02})
+    thresholds.save_thresholds(tmp_path / "obs", "isolation", {"r_delta": 3.0}, {"t_c": 1.0})
+    assert thresholds.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.02}) == {"tau": [1.0]}
+    assert thresholds.load_thresholds(tmp_path / "obs", "isolation")["r_delta"] == 3.0
     with pytest.raises(ValueError, match="sigma_v"):
-        artifacts.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.05})
+        thresholds.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.05})
     with pytest.raises(FileNotFoundError, match="thresholds"):
-        artifacts.load_thresholds(tmp_path, "detection")
+        thresholds.load_thresholds(tmp_path, "detection")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from kkl_fdi import KKLObserver, artifacts
-from kkl_fdi.artifacts import MissingArtifactError, atomic_dir
+from kkl_fdi import KKLObserver, thresholds
+from kkl_fdi.artifacts import MissingArtifactError
 from kkl_fdi.book import pipeline
 from kkl_fdi.data import Dataset, generate
 from kkl_fdi.models import build_maps, fit_stats
@@ -73,15 +73,6 @@ def test_missing_artifact_names_its_notebook(tmp_path):
         pipeline.load_setup(tmp_path)
     with pytest.raises(MissingArtifactError, match="03_observer"):
         pipeline.load_observer("paper", tmp_path)
-
-
-def test_atomic_dir_leaves_nothing_on_failure(tmp_path):
-    final = tmp_path / "obs"
-    with pytest.raises(RuntimeError):
-        with atomic_dir(final) as d:
-            (d / "weights.pt").write_bytes(b"partial")
-            raise RuntimeError("killed")
-    assert not final.exists() and list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("variant", ["paper", "geometry"])
@@ -205,11 +196,11 @@ def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(s
     assert pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})[1] == "trained"
     # thresholds name the weights they were computed for; new weights make them stale
     d = pipeline.observer_dir("paper", root)
-    artifacts.save_thresholds(d, "detection", {"tau": [1.0]}, {"observer": KKLObserver.load(d).config()})
-    assert artifacts.load_thresholds(d, "detection") == {"tau": [1.0]}
+    thresholds.save_thresholds(d, "detection", {"tau": [1.0]}, {"observer": KKLObserver.load(d).config()})
+    assert thresholds.load_thresholds(d, "detection") == {"tau": [1.0]}
     pipeline.obtain_observer("paper", root, **{**kw, "epochs": 3})
     with pytest.raises(ValueError, match="other weights"):
-        artifacts.load_thresholds(d, "detection")
+        thresholds.load_thresholds(d, "detection")
     # weights replaced behind the configuration's back are refused
     (d / "weights.pt").write_bytes((d / "weights.pt").read_bytes() + b"\0")
     with pytest.raises(ValueError, match="weights.pt is not the file"):

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from kkl_fdi import KKLObserver, ObserverDesign, artifacts, kuramoto
+from kkl_fdi import KKLObserver, ObserverDesign, kuramoto, thresholds
 from kkl_fdi.cli import main
 from kkl_fdi.data import generate
 from kkl_fdi.faults import FIG2_CASES, Fault, apply, make_faults
@@ -96,8 +96,8 @@ def model(tmp_path_factory):
     r = np.abs(clean["y"] - obs.estimate(clean["t"], clean["y"]).y_hat)[clean["t"] >= 1.0]
     tau = (3 * r.max(0) + 0.05).tolist()
     dr = np.abs(np.diff(r, axis=0)).max() / ds.dt
-    artifacts.save_thresholds(d / "obs", "detection", {"tau_empirical": tau, "tau_printed": tau, "tau": tau}, {})
-    artifacts.save_thresholds(d / "obs", "isolation", {"r_delta": 3 * dr + 5.0, "r_delta_paper": 3 * dr + 5.0,
+    thresholds.save_thresholds(d / "obs", "detection", {"tau_empirical": tau, "tau_printed": tau, "tau": tau}, {})
+    thresholds.save_thresholds(d / "obs", "isolation", {"r_delta": 3 * dr + 5.0, "r_delta_paper": 3 * dr + 5.0,
                                                     "t_c": 1.0}, {})
     return d / "obs", obs
 
@@ -437,7 +437,7 @@ def daily_model(model, tmp_path_factory):
 
 
 def test_long_run_study_saves_calibrations_with_their_target_and_rate(daily_model):
-    from kkl_fdi.artifacts import load_thresholds
+    from kkl_fdi.thresholds import load_thresholds
     d, obs, summ, dec = daily_model
     vals = load_thresholds(d, "daily")
     assert vals["default"] == "1"
@@ -508,8 +508,8 @@ def cusum_model(model, tmp_path_factory):
 
 
 def test_cusum_detector_is_the_same_whole_in_blocks_and_online(cusum_model):
-    from kkl_fdi.artifacts import load_thresholds
     from kkl_fdi.fdi import lindley
+    from kkl_fdi.thresholds import load_thresholds
     d, obs, summ, _ = cusum_model
     cu = load_thresholds(d, "daily")["cusum"]
     h1, h01 = cu["calibrations"]["1"]["h"], cu["calibrations"]["0.1"]["h"]
@@ -539,7 +539,7 @@ def test_long_run_cusum_drift_is_chosen_among_candidates_that_hold_the_detectors
     """The long-run records carry the CUSUM at every candidate drift; at the benchmark's drift it is the
     detector's own g_i, and the drift saved for kkl-fdi detect is the one chosen per sensor."""
     from kkl_fdi import longrun as L
-    from kkl_fdi.artifacts import load_thresholds
+    from kkl_fdi.thresholds import load_thresholds
     d, obs, summ, _ = cusum_model
     ev = L.load_part(L.part_stem(d.parent, "eval"))
     nus = ev["cusum"]["drifts"]
@@ -563,7 +563,7 @@ def test_cusum_drift_is_one_number_or_one_per_sensor():
 
 
 def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, capsys):
-    from kkl_fdi.artifacts import load_thresholds, thresholds_path
+    from kkl_fdi.thresholds import load_thresholds, thresholds_path
     d, obs, summ, _ = cusum_model
     vals = load_thresholds(d, "daily")
     chosen = vals["method"]["default"]
@@ -601,7 +601,7 @@ def test_cli_method_default_choice_and_errors(cusum_model, model, tmp_path, caps
     nowhere = str(tmp_path / "nowhere")     # the method is refused before the model folder is looked at
     for argv, msg in ((["--method", "kalman", "--model", nowhere], "--method: unknown method 'kalman'"),
                       (["--method", "cusum-r", "--model", str(model[0])], "no long-run CUSUM calibration"),
-                      (["--method", "cusum-r", "--model", str(d), "--detection", "tau"], "belong to --method paper"),
+                      (["--method", "cusum-r", "--model", str(d), "--detection", "tau"], "belong to the paper's method"),
                       (["--method", "cusum-r", "--model", str(d), "--false-alarms-per-day", "3"], "saved: 0.1, 1, 10"),
                       (["--model", str(other)], "other weights")):
         assert main(["detect", str(src), "-o", str(out)] + argv) == 2

@@ -2,7 +2,7 @@
 its rule, and each verdict flips when one of its conditions fails.
 
 The records are built by hand (the shape :func:`kkl_fdi.fdi.score_case` saves, read back from JSON, so the
-sensor keys are strings); the thresholds are written with :func:`kkl_fdi.artifacts.save_thresholds` beside a
+sensor keys are strings); the thresholds are written with :func:`kkl_fdi.thresholds.save_thresholds` beside a
 stub observer folder under the test's own artefact folder (conftest). The last row reads the noisy test set
 and the observer; those two loads and the error computation are replaced by stubs.
 """
@@ -12,8 +12,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from kkl_fdi.artifacts import save_thresholds
 from kkl_fdi.book import ledger, pipeline
+from kkl_fdi.thresholds import save_thresholds
 
 V = "paper"
 ROWS = ["a", "b", "c", "d", "e", "r_delta", "robust", "tau", "estimation"]

@@ -71,15 +71,6 @@ def test_calibration_for_a_daily_rate_holds_on_fresh_data():
     assert ev["hours"] == pytest.approx(240.0)
 
 
-def test_pick_a_calibration_or_refuse_with_the_list():
-    vals = {"calibrations": {"1": {"false_alarms_per_day": 1.0}, "0.1": {"false_alarms_per_day": 0.1}},
-            "default": "1"}
-    assert L.pick(vals, None)[0] == "1"
-    assert L.pick(vals, 0.1)[0] == "0.1"
-    with pytest.raises(ValueError, match=r"saved: 0.1, 1"):
-        L.pick(vals, 5.0)
-
-
 def test_spec_refuses_bad_cusum_drifts():
     for bad in ([], [1.0, -1.0], [2.0, 1.0], [1.0, float("nan")], 1.0):
         with pytest.raises(ValueError, match="cusum_drifts"):

@@ -126,7 +126,7 @@ def test_executed_pages_carry_no_stderr_or_warning_text(repo):
 
 
 def test_the_build_saves_the_default_method_and_the_cusum_calibration(repo):
-    from kkl_fdi.artifacts import load_thresholds
+    from kkl_fdi.thresholds import load_thresholds
     vals = load_thresholds(repo / J.ART / "observers" / "geometry", "daily")
     assert vals["method"]["default"] in ("paper", "cusum-r") and vals["method"]["benchmark"] == "sigma_0.02"
     cu = vals["cusum"]

@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -94,14 +93,47 @@ def _norm(v):
     return json.loads(json.dumps(v, default=float))
 
 
+def config_differences(expected: dict, found: dict) -> list[str]:
+    """The one equality rule of saved artefacts: the keys of ``expected`` whose values differ in ``found``
+    (compared as JSON writes them, so a tuple equals its list and 2 equals 2.0; keys that only ``found`` has,
+    such as timings, do not count). Empty when the saved copy matches."""
+    return diff_keys(expected, {k: found.get(k, "<missing>") for k in expected})
+
+
+def same_config(expected: dict, found: dict | None) -> bool:
+    """True when a saved copy that records ``found`` was made with the settings ``expected``
+    (:func:`config_differences`); a copy that records nothing (None) never matches."""
+    return found is not None and not config_differences(expected, found)
+
+
 def check_config(expected: dict | None, found: dict, what: str) -> None:
     """Raise ``ValueError`` naming the differing keys when ``expected`` is not a sub-config of ``found``."""
     if not expected:
         return
-    sub = {k: found.get(k, "<missing>") for k in expected}
-    bad = diff_keys(expected, sub)
+    bad = config_differences(expected, found)
     if bad:
         raise ValueError(f"{what}: configuration differs from the one asked for in: " + "; ".join(bad))
+
+
+def obtain(what: str, expected: dict, found, load, compute, maker: str | None = None):
+    """Load if the saved copy matches, else compute, unless the build forbids it: the one form of that
+    pattern in the library and the book.
+
+    ``found`` is the configuration the saved copy records (a dict, a callable that reads it, or None when
+    there is no copy); ``load()`` returns the saved copy, ``compute()`` makes, saves and returns a new one.
+    The copy matches when :func:`same_config` (``expected``, found) holds. Inside the book's workflow
+    (:func:`build_mode`) a notebook never computes: a missing or mismatched copy raises
+    :class:`MissingArtifactError`, naming ``what``, the differing keys and the job that makes it
+    (``maker``, or :data:`MAKERS` [what])."""
+    if callable(found):
+        found = found()
+    if same_config(expected, found):
+        return load()
+    if build_mode():
+        why = "missing" if found is None else "made with other settings: " + "; ".join(
+            config_differences(expected, found))
+        raise MissingArtifactError(f"{what}: {why}; in the book's workflow {maker or MAKERS.get(what, what)} makes it")
+    return compute()
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -156,83 +188,9 @@ def atomic_save_npz(path: Path, **arrays) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def atomic_dir(final: Path):
-    """Context manager: build a folder under a temporary name, then move it into place whole."""
-    return _AtomicDir(Path(final))
-
-
-class _AtomicDir:
-    def __init__(self, final: Path):
-        self.final = final
-
-    def __enter__(self) -> Path:
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(dir=self.final.parent, prefix="." + self.final.name + "."))
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            return False
-        old = None
-        if self.final.exists():
-            old = self.final.with_name("." + self.final.name + ".old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(self.final, old)
-        os.replace(self.tmp, self.final)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-        return False
-
-
 def require(path: Path, kind: str) -> Path:
     """Return ``path`` if it exists, else raise :class:`MissingArtifactError` naming its maker."""
     path = Path(path)
     if not path.exists():
         raise MissingArtifactError(f"{kind} artefact not found at {path}; run {MAKERS.get(kind, kind)} first")
     return path
-
-
-# ----------------------------------------------------------------------------- thresholds beside an observer
-#: The sections of an observer's thresholds, and the notebook that computes each (book eqs. eq-tau and eq-rdelta
-#: and the long-horizon page's daily calibration).
-THRESHOLD_SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb",
-            "daily": "notebooks/10_long_horizon.ipynb"}
-
-
-def thresholds_path(directory, section: str) -> Path:
-    """``thresholds_<section>.json`` beside an observer's weights: one file per section, so the job
-    that computes the detection thresholds (notebook 04) and the one that computes the isolation
-    threshold (notebook 05) each own their file."""
-    if section not in THRESHOLD_SECTIONS:
-        raise ValueError(f"section: unknown thresholds section {section!r}; choose one of {sorted(THRESHOLD_SECTIONS)}")
-    return Path(directory) / f"thresholds_{section}.json"
-
-
-def save_thresholds(directory, section: str, values: dict, config: dict) -> Path:
-    """Write one section ('detection' or 'isolation') of the thresholds beside the observer's weights,
-    with the configuration it was computed for (which names the observer, weights hash included)."""
-    p = thresholds_path(directory, section)
-    if not (Path(directory) / "config.json").exists():
-        raise ValueError(f"directory: {directory} holds no observer (config.json missing)")
-    atomic_write_json(p, {"section": section, "config": config, "hash": config_hash(config), "values": values})
-    return p
-
-
-def load_thresholds(directory, section: str, expect: dict | None = None) -> dict:
-    """Load one section; refuse it when ``expect`` differs from the configuration it was made for, or
-    when it was computed for another observer than the one now in ``directory``."""
-    p = thresholds_path(directory, section)
-    if not p.exists():
-        raise FileNotFoundError(f"thresholds: {p} not found; run {THRESHOLD_SECTIONS[section]} for the observer in "
-                                f"{Path(directory)}")
-    d = json.loads(p.read_text())
-    cfg_file = Path(directory) / "config.json"
-    if cfg_file.exists() and "observer" in d["config"]:
-        now = json.loads(cfg_file.read_text())
-        saved = d["config"]["observer"]
-        if saved.get("weights_sha256") and saved.get("weights_sha256") != now.get("weights_sha256"):
-            raise ValueError(f"thresholds: {p} was computed for other weights than the observer now in "
-                             f"{Path(directory)}; rerun {THRESHOLD_SECTIONS[section]}")
-    check_config(expect, d["config"], f"thresholds {p}")
-    return d["values"]

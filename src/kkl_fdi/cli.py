@@ -56,15 +56,16 @@ class _Stopped(Exception):
 
 
 def _model_dir(arg) -> Path:
-    from .book import pipeline
+    from .artifacts import MissingArtifactError
+    from .layout import default_observer_dir, is_observer_dir
     if arg:
         d = Path(arg)
-        if not (d / "config.json").exists():
+        if not is_observer_dir(d):
             raise CLIError(f"--model: {d} holds no observer (config.json missing)")
         return d
     try:
-        return pipeline.observer_dir(pipeline.default_variant())
-    except FileNotFoundError as e:
+        return default_observer_dir()
+    except MissingArtifactError as e:
         raise CLIError(f"--model: no default observer; build the book first (make book): {e}") from None
 
 
@@ -84,112 +85,34 @@ def _atomic_csv(path: Path, header, rows: np.ndarray, fmt) -> None:
     atomic_write_bytes(Path(path), buf.getvalue().encode())
 
 
-#: ``--method`` choices: the paper's rule (τ_i, r_Δ) and the CUSUM on r_i (kkl_fdi.longrun.CLI_METHODS).
-METHODS = ("paper", "cusum-r")
+#: The library's parameter names and the flags that set them: a library error that starts with a
+#: parameter's name is printed with the flag's.
+FLAGS = {"model_dir": "--model", "method": "--method", "false_alarms_per_day": "--false-alarms-per-day",
+         "detection": "--detection", "isolation": "--isolation", "frozen": "--frozen", "lost": "--lost"}
+
+
+def _flagged(e: Exception) -> CLIError:
+    """A library error as the CLI's: its leading parameter name (``name:``) becomes the flag's."""
+    text = str(e)
+    name, sep, rest = text.partition(":")
+    return CLIError(f"{FLAGS[name]}:{rest}" if sep and name in FLAGS else text)
 
 
 def _detector(a):
-    """The observer and the detector that ``detect`` uses.
-
-    The method is ``--method``, else the default saved beside the observer (``thresholds_daily.json``: the
-    best of :data:`METHODS` on the benchmark at σ = 0.02, chosen by the build), else the paper's rule.
-    Thresholds: the long-run calibration of the observer's folder (notebook 10) for
-    ``--false-alarms-per-day`` or by default; for the paper's rule without one, or with
-    ``--detection``/``--isolation``, the 30-s calibration of notebooks 04 and 05."""
-    import math
-
-    from .artifacts import load_thresholds, thresholds_path
+    """The detector that ``detect`` uses (:meth:`kkl_fdi.fdi.Detector.from_saved`): the CLI only names the
+    observer's folder and passes the flags on."""
     from .fdi import Detector
+    from .thresholds import METHODS
     if a.method is not None and a.method not in METHODS:
         raise CLIError(f"--method: unknown method {a.method!r}; choose one of {', '.join(METHODS)}")
     model = _model_dir(a.model)
     obs = _load(model)
-    explicit = a.detection is not None or a.isolation is not None
-    daily = thresholds_path(model, "daily")
-    per_day = a.false_alarms_per_day
-    vals = None
-    if daily.exists():
-        try:
-            vals = load_thresholds(model, "daily")
-        except ValueError as e:
-            raise CLIError(str(e)) from None
-    method = a.method or ("paper" if explicit or vals is None else vals.get("method", {}).get("default", "paper"))
-    if method == "cusum-r":
-        return obs, _cusum_detector(a, model, obs, vals, explicit, per_day)
-    if per_day is not None:
-        if explicit:
-            raise CLIError("--false-alarms-per-day: give it or --detection/--isolation, not both")
-        if not (math.isfinite(per_day) and per_day > 0):
-            raise CLIError(f"--false-alarms-per-day: must be a number > 0, got {per_day}")
-        if not daily.exists():
-            raise CLIError(f"--false-alarms-per-day: {model} has no long-run calibration ({daily.name}; saved: "
-                           "none); run notebooks/10_long_horizon.ipynb for this observer")
-    if not explicit and vals is not None:
-        from .longrun import pick
-        try:
-            _, cal = pick(vals, per_day)
-        except ValueError as e:
-            raise CLIError(str(e)) from None
-        t_start = 1.0
-        if thresholds_path(model, "isolation").exists():
-            t_start = load_thresholds(model, "isolation").get("t_c", 1.0)
-        det = Detector(obs, cal["tau"], cal["r_delta"], t_start)
-        lo, hi = cal["measured_per_day_95ci"]
-        det.calibration = _daily_text(cal)
-        det.values = {"tau": list(cal["tau"]), "r_delta": cal["r_delta"]}
-        return obs, det
-    for section, nb in (("detection", "04_bounds"), ("isolation", "05_isolation")):
-        if not thresholds_path(model, section).exists():
-            raise CLIError(f"--model: {model} has no {thresholds_path(model, section).name}; run "
-                           f"notebooks/{nb}.ipynb for it")
-    dkey, ikey = a.detection or "tau_empirical", a.isolation or "r_delta"
     try:
-        det = Detector.from_thresholds(obs, model, dkey, ikey)
-    except (ValueError, FileNotFoundError) as e:
-        raise CLIError(str(e)) from None
-    det.calibration = f"30-s runs: {dkey}, {ikey}"
-    det.values = {"tau": det.tau.tolist(), "r_delta": det.r_delta}
-    return obs, det
-
-
-def _daily_text(cal) -> str:
-    lo, hi = cal["measured_per_day_95ci"]
-    return (f"long-run: {cal['false_alarms_per_day']:g} false alarm(s) per day (measured "
-            f"{cal['measured_per_day']:.3g}, 95 % CI [{lo:.3g}, {hi:.3g}], over {cal['validation_hours']:.3g} h)")
-
-
-def _cusum_detector(a, model, obs, vals, explicit, per_day):
-    """The CUSUM on r_i with its long-run thresholds (``cusum`` of ``thresholds_daily.json``)."""
-    import math
-
-    from .fdi import Detector
-    from .longrun import pick
-    if explicit:
-        raise CLIError("--detection/--isolation: the 30-s τ and r_Δ keys belong to --method paper")
-    if per_day is not None and not (math.isfinite(per_day) and per_day > 0):
-        raise CLIError(f"--false-alarms-per-day: must be a number > 0, got {per_day}")
-    cu = (vals or {}).get("cusum")
-    if cu is None:
-        raise CLIError(f"--method cusum-r: {model} has no long-run CUSUM calibration (the 'cusum' entry of "
-                       "thresholds_daily.json); run notebooks/10_long_horizon.ipynb for this observer")
-    if cu.get("variant") not in (None, obs.variant):
-        raise CLIError(f"--method cusum-r: the CUSUM thresholds in {model} were made for the {cu['variant']} "
-                       f"observer, not this {obs.variant} one; rerun notebooks/10_long_horizon.ipynb")
-    try:
-        _, cal = pick({"calibrations": cu["calibrations"], "default": vals["default"]}, per_day)
+        return Detector.from_saved(model, method=a.method, false_alarms_per_day=a.false_alarms_per_day,
+                                   detection=a.detection, isolation=a.isolation, frozen=a.frozen, lost=a.lost,
+                                   obs=obs)
     except ValueError as e:
-        raise CLIError(str(e)) from None
-    try:
-        t_start = float(cu.get("t_start", 1.0))
-        det = Detector(obs, np.inf, np.inf, t_start, cusum={"mu": cu["mu"], "sd": cu["sd"], "drift": cu["drift"],
-                                                            "h": cal["h"]})
-    except (KeyError, TypeError, ValueError) as e:
-        from .artifacts import thresholds_path
-        raise CLIError(f"--method cusum-r: the CUSUM calibration in {thresholds_path(model, 'daily')} is unusable "
-                       f"({type(e).__name__}: {e}); rerun notebooks/10_long_horizon.ipynb") from None
-    det.calibration = _daily_text(cal)
-    det.values = {"mu": list(cu["mu"]), "sd": list(cu["sd"]), "drift": det.cusum["drift"].tolist(), "h": list(cal["h"])}
-    return det
+        raise _flagged(e) from None
 
 
 def _number(name, text, where):
@@ -268,11 +191,11 @@ def cmd_detect(a) -> int:
         raise CLIError(f"--block: must be at least 2 samples, got {a.block}")
     from .fdi import check_frozen, check_lost
     try:
-        frozen, lost = check_frozen(a.frozen), check_lost(a.lost)
+        check_frozen(a.frozen), check_lost(a.lost)
     except ValueError as e:
         raise CLIError(f"--{e}") from None
-    obs, det = _detector(a)
-    det.frozen, det.lost = frozen, lost
+    det = _detector(a)
+    obs = det.obs
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
     if a.output is None:
@@ -312,7 +235,7 @@ def cmd_detect(a) -> int:
             os.unlink(tmp)
         raise
     summ = state.summary()
-    print(json.dumps({**summ, **_named(det)}))
+    print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
     return 0
 
@@ -326,11 +249,6 @@ def _warn_missing(summ) -> None:
         print(f"kkl-fdi: warning: {n} of {total} samples ({100 * n / total:.1f} %) have missing readings, held "
               f"at the last valid reading ({lost}); the decisions rest on readings the record does not have",
               file=sys.stderr)
-
-
-def _named(det) -> dict:
-    """What the summary says about the detector: the method, how its thresholds were calibrated, their values."""
-    return {"method": det.method, "thresholds": det.calibration, "threshold_values": getattr(det, "values", None)}
 
 
 def _umask() -> int:
@@ -393,7 +311,7 @@ def _detect_stream(a, obs, det) -> int:
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
-        emit({"event": "summary", **(on.summary() if on else {"samples": 0}), **_named(det)})
+        emit({"event": "summary", **(on.summary() if on else {"samples": 0}), **det.describe()})
         if on:
             _warn_missing(on.summary())
         return 0
@@ -408,14 +326,14 @@ def _detect_stream(a, obs, det) -> int:
             sys.stdout = open(os.devnull, "w")   # the reader went away: the summary goes to standard error
         finally:
             print(json.dumps({"event": "summary", "stopped": "output closed", **(on.summary() if on else {}),
-                              **_named(det)}), file=sys.stderr)
+                              **det.describe()}), file=sys.stderr)
         return 0
 
 
 def _final(emit, on, why, det):
     """The summary of a stream that stopped early, naming the detector like the end-of-input summary."""
     try:
-        emit({"event": "summary", "stopped": why, **(on.summary() if on else {"samples": 0}), **_named(det)})
+        emit({"event": "summary", "stopped": why, **(on.summary() if on else {"samples": 0}), **det.describe()})
     except BrokenPipeError:
         pass
 
@@ -482,12 +400,12 @@ def cmd_simulate(a) -> int:
 
 
 def cmd_info(a) -> int:
-    from .artifacts import artifacts_dir
-    from .book import pipeline
+    from .artifacts import MissingArtifactError, artifacts_dir
+    from .layout import default_variant
     out = {"artifacts": str(artifacts_dir(a.artifacts))}
     try:
-        out["default_observer"] = pipeline.default_variant(a.artifacts)
-    except FileNotFoundError as e:
+        out["default_observer"] = default_variant(a.artifacts)
+    except MissingArtifactError as e:
         out["default_observer"] = None
         out["note"] = str(e)
     print(json.dumps(out))

@@ -38,11 +38,10 @@ detect``. Shorter gaps stay held and counted (``samples_with_missing_readings``)
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .artifacts import load_thresholds
 from .bounds import differentiated
 from .observer import screen, uniform_dt
 from .utils import lindley  # noqa: F401  (the CUSUM recursion; kept importable from here)
@@ -184,26 +183,109 @@ class Detector:
         if not t_start >= 0:
             raise ValueError(f"t_start: must be ≥ 0, got {t_start}")
         self.obs, self.tau, self.r_delta, self.t_start = obs, tau, float(r_delta), float(t_start)
-        self.calibration = "given thresholds"   # what the thresholds were calibrated for (set by their loader)
-        self.method = "paper" if cusum is None else "cusum-r"   # the name kkl-fdi detect --method gives it
+        from .thresholds import Calibration
+        #: the thresholds and how they were calibrated (:meth:`from_calibration` sets the saved calibration)
+        self.calibration = Calibration("paper" if cusum is None else "cusum-r", self.values, self.t_start,
+                                       "given thresholds")
+
+    @property
+    def method(self) -> str:
+        """The decision rule's name, as ``kkl-fdi detect --method`` gives it: 'paper' or 'cusum-r'."""
+        return self.calibration.method
+
+    def describe(self) -> dict:
+        """What a summary says about the detector: the method, how its thresholds were calibrated, their values."""
+        return {"method": self.method, "thresholds": self.calibration.text, "threshold_values": self.values}
+
+    @property
+    def values(self) -> dict:
+        """The thresholds in use ({'tau', 'r_delta'} or {'mu', 'sd', 'drift', 'h'}), as lists of numbers."""
+        if self.cusum is None:
+            return {"tau": self.tau.tolist(), "r_delta": self.r_delta}
+        return {k: self.cusum[k].tolist() for k in ("mu", "sd", "drift", "h")}
 
     @classmethod
     def from_thresholds(cls, obs, directory, detection: str = "tau_empirical", isolation: str = "r_delta",
                         t_start: float | None = None) -> Detector:
-        """Build from ``thresholds.json``: ``detection`` names the τ key ('tau', 'tau_printed',
-        'tau_empirical'), ``isolation`` the r_Δ key ('r_delta' = the default rule, 'r_delta_paper', …)."""
-        det = load_thresholds(directory, "detection")
-        iso = load_thresholds(directory, "isolation")
-        if detection not in det:
-            have = sorted(k for k in det if k.startswith("tau"))
-            raise ValueError(f"detection: unknown threshold {detection!r}; have {have}")
-        if isolation not in iso:
-            have = sorted(k for k in iso if k.startswith("r_delta"))
-            raise ValueError(f"isolation: unknown threshold {isolation!r}; have {have}")
-        ts = iso.get("t_c", 1.0) if t_start is None else t_start
-        out = cls(obs, det[detection], iso[isolation], ts)
-        out.calibration = f"30-s runs: {detection}, {isolation}"
+        """Build from the 30-s calibration beside an observer (:func:`kkl_fdi.thresholds.short_calibration`):
+        ``detection`` names the τ key ('tau', 'tau_printed', 'tau_empirical'), ``isolation`` the r_Δ key
+        ('r_delta' = the default rule, 'r_delta_paper', …); the decisions start at the isolation file's t_c
+        unless ``t_start`` is given."""
+        from .thresholds import short_calibration
+        cal = short_calibration(directory, detection, isolation)
+        if t_start is not None:
+            cal = replace(cal, t_start=float(t_start))
+        return cls.from_calibration(obs, cal)
+
+    @classmethod
+    def from_calibration(cls, obs, cal, frozen: int | None = None, lost: int | None = None) -> Detector:
+        """The detector of a saved :class:`kkl_fdi.thresholds.Calibration`: its rule, its thresholds, and its
+        decisions from the time the thresholds were fitted from; it carries ``cal`` (``calibration``)."""
+        v = cal.values
+        if cal.method == "cusum-r":
+            out = cls(obs, np.inf, np.inf, cal.t_start, cusum=v, frozen=frozen, lost=lost)
+        else:
+            out = cls(obs, v["tau"], v["r_delta"], cal.t_start, frozen=frozen, lost=lost)
+        out.calibration = cal
         return out
+
+    @classmethod
+    def from_saved(cls, model_dir, method: str | None = None, false_alarms_per_day: float | None = None,
+                   detection: str | None = None, isolation: str | None = None, frozen: int | None = None,
+                   lost: int | None = None, obs=None) -> Detector:
+        """The front door: the detector for the observer saved in ``model_dir``, with the thresholds saved
+        beside it (:mod:`kkl_fdi.thresholds`).
+
+        ``method``: 'paper' (τ_i and r_Δ) or 'cusum-r' (the CUSUM on r_i); None takes the one the build chose
+        (the daily file's default), else the paper's rule. Thresholds: the long-run calibration for
+        ``false_alarms_per_day`` (None: its default target) when the folder has one; for the paper's rule,
+        ``detection``/``isolation`` (the τ and r_Δ keys) ask for the 30-s calibration of notebooks 04 and 05,
+        which is also used when there is no long-run calibration. ``obs``: the observer, when already loaded.
+        The decisions start from the time the chosen thresholds were fitted from.
+
+        Every refusal is raised before any compute, as a ValueError whose message starts with the
+        parameter's name (``model_dir:``, ``method:``, ``false_alarms_per_day:``, ``detection:``, …)."""
+        import math
+        from pathlib import Path
+
+        from . import thresholds as th
+        from .layout import is_observer_dir
+        if method is not None and method not in th.METHODS:
+            raise ValueError(f"method: unknown method {method!r}; choose one of {', '.join(th.METHODS)}")
+        explicit = detection is not None or isolation is not None
+        if false_alarms_per_day is not None and not (math.isfinite(false_alarms_per_day) and false_alarms_per_day > 0):
+            raise ValueError(f"false_alarms_per_day: must be a number > 0, got {false_alarms_per_day}")
+        if explicit and method == "cusum-r":
+            raise ValueError("detection: the 30-s τ and r_Δ keys (detection/isolation) belong to the paper's "
+                             "method")
+        if explicit and false_alarms_per_day is not None:
+            raise ValueError("false_alarms_per_day: give it or detection/isolation, not both")
+        model_dir = Path(model_dir)
+        if not is_observer_dir(model_dir):
+            raise ValueError(f"model_dir: {model_dir} holds no observer (config.json missing)")
+        check_frozen(frozen), check_lost(lost)
+        if obs is None:
+            from .observer import KKLObserver
+            try:
+                obs = KKLObserver.load(model_dir)
+            except (FileNotFoundError, ValueError, KeyError) as e:
+                raise ValueError(f"model_dir: cannot load the observer in {model_dir}: {e}") from None
+        try:
+            daily = th.has_daily(model_dir)
+            if method is None:
+                method = "paper" if explicit else (th.daily_default_method(model_dir) or "paper")
+            if method == "cusum-r" or (daily and not explicit) or false_alarms_per_day is not None:
+                cal = th.daily_calibration(model_dir, method, false_alarms_per_day, obs.variant)
+            else:
+                cal = th.short_calibration(model_dir, detection or "tau_empirical", isolation or "r_delta")
+        except FileNotFoundError as e:
+            raise ValueError(f"model_dir: {e}") from None
+        try:
+            return cls.from_calibration(obs, cal, frozen, lost)
+        except ValueError as e:
+            what = "CUSUM calibration" if cal.method == "cusum-r" else "calibration"
+            raise ValueError(f"method: {cal.method}: the {what} in {cal.source} is unusable ({e}); rerun the "
+                             "notebook that made it") from None
 
     # ------------------------------------------------------------------ whole record
     def run(self, t, y) -> FDIResult:

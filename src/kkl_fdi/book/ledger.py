@@ -1,51 +1,115 @@
 """The claims ledger of Sec. IV-C and the abstract: each claim, what was measured, and a verdict.
 
-Verdict rules (all computed, none typed): a case claim is *reproduced* when the faulty sensor's own
-residual crosses its threshold, is isolated, and no healthy sensor is isolated (with "at onset" meaning
-within 0.1 s, the default of :func:`kkl_fdi.fdi.score_case`); r_Δ is reproduced within ±20 % of 4.74;
-robustness needs ≤ 1 % of fault-free
-noisy runs with a false alarm at the paper's τ_i and r_Δ; stable estimation needs a median wrapped error
-below 0.1 rad and a 95th percentile below 0.5 rad on the noisy test set.
+Verdict rules (all computed, none typed), each judged with the quantity its claim names:
+
+* a case claim (a)–(e) is *reproduced* when the faulty sensor's own residual crosses its threshold, is
+  isolated, and no healthy sensor is isolated ("at onset" meaning within 0.1 s, the default of
+  :func:`kkl_fdi.fdi.score_case`); these are the decisions of the thresholds the case ran with (its
+  ``detection`` and ``isolation`` keys, named in the measured column), not of the τ_i of eq. (taui);
+* r_Δ is reproduced within ±20 % of 4.74 (the paper's definition, noise-free runs);
+* robustness needs ≤ 1 % of fault-free noisy runs with a false alarm at τ_i as printed and ≤ 1 % with a
+  false isolation at the paper's r_Δ;
+* "τ_i from eq. (taui) detects faults" is judged with τ_i *as printed*, and a row of its own with the
+  corrected τ_i (ℓ_η restored): each needs ≤ 1 % of fault-free noisy runs with a false alarm at that τ_i,
+  and in every Fig. 2 case every faulty sensor's own residual r_i crossing that τ_i after its onset (from
+  the isolation file's t_c on, where the detector's decisions start). The crossings are read from the
+  residuals notebook 06 saved (``fdi/case_<c>_<variant>.npz``): the case scores record crossings of the τ
+  the case ran with (the empirical τ), which this row does not use;
+* stable estimation needs a median wrapped error below 0.1 rad and a 95th percentile below 0.5 rad on the
+  noisy test set.
 """
 from __future__ import annotations
 
-from ..artifacts import load_thresholds
+import numpy as np
+
+from ..artifacts import require
+from ..layout import case_path
 from ..observer import estimation_errors
+from ..thresholds import load_thresholds
 from . import pipeline
+
+#: How the measured column names the thresholds a case ran with (notebook 06's ``detection`` key).
+DETECTION = {"tau_empirical": "τ_emp", "tau_printed": "τ_i as printed", "tau": "τ_i corrected"}
+
+
+def isolation_label(key: str, iso: dict) -> str:
+    """How the measured column names the r_Δ a case ran with (notebook 06's ``isolation`` key)."""
+    return {"r_delta": f"the {iso.get('rule', 'default')} rule's r_Δ", "r_delta_paper": "the paper's r_Δ",
+            "r_delta_noisy": "the noisy rule's r_Δ", "r_delta_filtered": "the filtered rule's r_Δ"}.get(key, key)
 
 
 def fmt(x):
     return "–" if x is None else f"{x:.3f} s"
 
 
+def case_residuals(case: str, v: str, root=None) -> dict:
+    """The saved time grid and residuals r of case ``case`` for observer ``v`` (notebook 06's npz)."""
+    p = require(case_path(case, root).with_name(f"case_{case}_{v}.npz"), "fault case")
+    with np.load(p) as d:
+        return {"t": d["t"], "r": d["r"]}
+
+
+def crossings(S: dict, res: dict, tau, t_start: float) -> dict:
+    """{case: (whether every faulty sensor's own r_i crosses ``tau``[i] after its onset and from ``t_start``
+    on, the largest such r_i)} from the case scores ``S`` (the faulty sensors and their onsets) and the
+    saved residuals ``res`` ({case: {'t', 'r'}})."""
+    out = {}
+    for c, sc in S.items():
+        t, r = res[c]["t"], res[c]["r"]
+        hit, top = True, -np.inf
+        for s, d in sc["sensors"].items():
+            i = int(s) - 1
+            after = r[(t >= d["onset"] - 1e-12) & (t >= t_start), i]
+            hit = hit and bool(after.size and np.any(after > tau[i]))
+            top = max(top, float(after.max()) if after.size else -np.inf)
+        out[c] = (hit, top)
+    return out
+
+
+def _tau_row(claim, name, tau, fa, hits, tau_emp):
+    missed = [c for c, (h, _) in hits.items() if not h]
+    top = max(m for _, m in hits.values())
+    ok = fa <= 0.01 and not missed
+    return (claim, f"{name} = {max(tau):.3g} rad vs largest fault-free residual ≈ {max(tau_emp):.3g} rad "
+                   f"(empirical τ); false alarms at it: {100 * fa:.1f} % of runs; the faulty sensors' own residuals "
+                   f"cross it in {len(hits) - len(missed)} of {len(hits)} cases"
+                   f"{' (not in ' + ', '.join(missed) + ')' if missed else ''}, reaching at most {top:.3g} rad",
+            ok)
+
+
 def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74, artifacts=None):
-    """Rows (claim, measured, reproduced?) for observer variant ``v`` from the saved case results ``meta``."""
+    """Rows (claim, measured, reproduced?) for observer variant ``v`` from the saved case results ``meta``
+    (and the residuals saved beside them, for the τ_i rows)."""
     S = {c: meta[c]["scores"][v] for c in cases}
     det = load_thresholds(pipeline.observer_dir(v, artifacts), "detection")
     iso = load_thresholds(pipeline.observer_dir(v, artifacts), "isolation")
+    used = {c: f"with {DETECTION.get(meta[c]['detection'], meta[c]['detection'])} and "
+               f"{isolation_label(meta[c]['isolation'], iso)}" for c in cases}
     rows = []
     a = S["a"]["sensors"]["4"]
     ok = a["detection_delay"] is not None and a["isolation_delay"] is not None and not S["a"]["isolated_healthy"]
     rows.append(("(a) failure of sensor 4 is detected and isolated",
-                 f"own residual over τ after {fmt(a['detection_delay'])}, isolated after {fmt(a['isolation_delay'])}; "
-                 f"healthy sensors isolated: {S['a']['isolated_healthy'] or 'none'}", ok))
+                 f"{used['a']}: own residual over τ after {fmt(a['detection_delay'])}, isolated after "
+                 f"{fmt(a['isolation_delay'])}; healthy sensors isolated: {S['a']['isolated_healthy'] or 'none'}", ok))
     b1, b5 = S["b"]["sensors"]["1"], S["b"]["sensors"]["5"]
     ok = all(s["detected_at_onset"] and s["isolated_at_onset"] for s in (b1, b5)) and not S["b"]["isolated_healthy"]
     rows.append(("(b) sensors 1 and 5 are each detected and isolated at onset",
-                 f"sensor 1: over τ after {fmt(b1['detection_delay'])}, isolated after "
+                 f"{used['b']}: sensor 1: over τ after {fmt(b1['detection_delay'])}, isolated after "
                  f"{fmt(b1['isolation_delay'])}; sensor 5: over τ after {fmt(b5['detection_delay'])}, isolated after "
                  f"{fmt(b5['isolation_delay'])}; healthy sensors isolated: {S['b']['isolated_healthy'] or 'none'}", ok))
     c2 = S["c"]["sensors"]["2"]
     ok = S["c"]["detected"] and c2["isolation_delay"] is None and not S["c"]["isolated_healthy"]
     rows.append(("(c) the smooth fault is detected but not isolated",
-                 f"detected: {S['c']['detected']} (after {fmt(S['c']['detection_delay'])}); sensor 2 isolated after "
-                 f"{fmt(c2['isolation_delay'])}; healthy sensors isolated: {S['c']['isolated_healthy'] or 'none'}", ok))
+                 f"{used['c']}: detected: {S['c']['detected']} (after {fmt(S['c']['detection_delay'])}); sensor 2 "
+                 f"isolated after {fmt(c2['isolation_delay'])}; healthy sensors isolated: "
+                 f"{S['c']['isolated_healthy'] or 'none'}", ok))
     for case, lab in (("d", "growing white noise"), ("e", "growing sinusoid")):
         s3 = S[case]["sensors"]["3"]
         ok = s3["detection_delay"] is not None and s3["isolation_delay"] is not None and not S[case]["isolated_healthy"]
         rows.append((f"({case}) {lab} on sensor 3 is detected and isolated after a small delay",
-                     f"detected after {fmt(S[case]['detection_delay'])}, isolated after {fmt(s3['isolation_delay'])}; "
-                     f"healthy sensors isolated: {S[case]['isolated_healthy'] or 'none'}", ok))
+                     f"{used[case]}: detected after {fmt(S[case]['detection_delay'])}, isolated after "
+                     f"{fmt(s3['isolation_delay'])}; healthy sensors isolated: {S[case]['isolated_healthy'] or 'none'}",
+                     ok))
     rd = iso["r_delta_paper"]
     rows.append(("r_Δ = 4.74 (eq. empirical_threshold)",
                  f"{rd:.3g} by the paper's definition (noise-free runs); {iso['r_delta_noisy']:.3g} on noisy runs",
@@ -56,10 +120,14 @@ def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74
     rows.append(("robust to measurement noise (no false alarms on fault-free noisy runs)",
                  f"false alarms at τ_i as printed: {100 * fa_d['tau_printed']:.1f} % of runs; false isolations at the "
                  f"paper's r_Δ: {100 * fa_i['paper']:.1f} % (noise-calibrated r_Δ: {100 * fa_i['noisy']:.1f} %)", ok))
-    ok = fa_d["tau_printed"] <= 0.01 and S["b"]["sensors"]["1"]["detected_at_onset"]
-    rows.append(("τ_i from eq. (taui) detects faults (\"computed using tight inequalities\")",
-                 f"τ_i as printed = {max(det['tau_printed']):.3g} rad, corrected = {max(det['tau']):.3g} rad, "
-                 f"vs largest fault-free residual ≈ {max(det['tau_empirical']):.3g} rad (empirical τ)", ok))
+    res = {c: case_residuals(c, v, artifacts) for c in cases}
+    t_start = float(iso.get("t_c", 1.0))   # where the detector's decisions start (thresholds.short_calibration)
+    for key, claim, name in (
+            ("tau_printed", "τ_i from eq. (taui) detects faults (\"computed using tight inequalities\")",
+             "τ_i as printed"),
+            ("tau", "τ_i from eq. (taui), corrected (ℓ_η restored), detects faults", "τ_i corrected")):
+        rows.append(_tau_row(claim, name, det[key], fa_d[key], crossings(S, res, det[key], t_start),
+                             det["tau_empirical"]))
     ds = pipeline.load_dataset("test_noisy", artifacts)
     e = estimation_errors(pipeline.load_observer(v, artifacts), ds)
     ok = e["median"] < 0.1 and e["p95"] < 0.5
@@ -67,4 +135,3 @@ def claims(v, meta, cases=("a", "b", "c", "d", "e"), paper_r_delta: float = 4.74
                  f"median wrapped error {e['median']:.3f} rad, p95 {e['p95']:.3f} rad over {len(ds.y)} noisy test runs",
                  ok))
     return rows
-

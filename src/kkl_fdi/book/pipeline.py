@@ -15,6 +15,7 @@ from pathlib import Path
 from ..artifacts import artifacts_dir, atomic_write_json, config_hash, require
 from ..data import Dataset, system_and_design
 from ..design import ObserverDesign
+from ..layout import default_variant, observer_dir, set_default_variant  # noqa: F401  (the notebooks call them here)
 from ..observer import KKLObserver
 
 DATASETS = ("train", "val", "test", "test_noisy")
@@ -44,21 +45,6 @@ def dataset_path(name: str, root=None) -> Path:
 
 def load_dataset(name: str, root=None, expect: dict | None = None) -> Dataset:
     return Dataset.load(dataset_path(name, root), expect=expect)
-
-
-def observer_dir(variant: str, root=None) -> Path:
-    return artifacts_dir(root) / "observers" / variant
-
-
-def set_default_variant(variant: str, reason: str, root=None) -> Path:
-    p = artifacts_dir(root) / "observers" / "default.json"
-    atomic_write_json(p, {"variant": variant, "reason": reason})
-    return p
-
-
-def default_variant(root=None) -> str:
-    p = require(artifacts_dir(root) / "observers" / "default.json", "observer")
-    return json.loads(p.read_text())["variant"]
 
 
 def variants_for(system) -> list:
