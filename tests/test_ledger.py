@@ -17,7 +17,7 @@ import pytest
 
 from kkl_fdi.artifacts import MissingArtifactError
 from kkl_fdi.book import ledger, pipeline
-from kkl_fdi.layout import case_path
+from kkl_fdi.layout import case_record_path
 from kkl_fdi.thresholds import save_thresholds
 
 V = "paper"
@@ -84,7 +84,7 @@ def run(monkeypatch):
         for c, (t, r) in residuals(meta).items():
             if edit:
                 edit(c, t, r)
-            p = case_path(c).with_name(f"case_{c}_{V}.npz")
+            p = case_record_path(c, V)
             p.parent.mkdir(parents=True, exist_ok=True)
             np.savez(p, t=t, r=r, tau=np.zeros(5))
         e = errors or {"median": 0.05, "p95": 0.3}
@@ -307,6 +307,6 @@ def test_tau_rows_before_onset_only_is_no_detection(run):
 
 def test_missing_case_residuals_name_the_notebook(run):
     run()
-    case_path("e").with_name(f"case_e_{V}.npz").unlink()
+    case_record_path("e", V).unlink()
     with pytest.raises(MissingArtifactError, match="06_fault_case"):
         ledger.claims(V, good_meta())

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..artifacts import require
-from ..layout import case_path
+from ..layout import case_record_path
 from ..observer import estimation_errors
 from ..thresholds import load_thresholds
 from . import pipeline
@@ -44,7 +44,7 @@ def fmt(x):
 
 def case_residuals(case: str, v: str, root=None) -> dict:
     """The saved time grid and residuals r of case ``case`` for observer ``v`` (notebook 06's npz)."""
-    p = require(case_path(case, root).with_name(f"case_{case}_{v}.npz"), "fault case")
+    p = require(case_record_path(case, v, root), "fault case")
     with np.load(p) as d:
         return {"t": d["t"], "r": d["r"]}
 
