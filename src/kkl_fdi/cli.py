@@ -294,20 +294,13 @@ def _detect_stream(a, obs, det) -> int:
                 st = on.step(t, y)
             except ValueError as e:
                 raise CLIError(f"INPUT: <stdin> line {reader.line}: {e}") from None
-            if st.invalid is not None:
-                for i in np.flatnonzero(st.invalid):
-                    if on.invalid_times.get(int(i) + 1) == t:
-                        emit({"event": "invalid", "t": t, "sensor": int(i) + 1})
-            for i in np.flatnonzero(st.frozen):
-                if on.frozen_times.get(int(i) + 1) == t:
-                    emit({"event": "frozen", "t": t, "sensor": int(i) + 1})
-            for i in np.flatnonzero(st.lost):
-                if on.lost_times.get(int(i) + 1) == t:
-                    emit({"event": "lost", "t": t, "sensor": int(i) + 1})
-            if st.detected and not was_det:
-                over = st.g > det.cusum["h"] if det.cusum is not None else st.r > det.tau
-                emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(
-                    over | st.frozen | st.lost | (st.invalid if st.invalid is not None else False))]})
+            for kind, mask, times in (("invalid", st.invalid, on.invalid_times), ("frozen", st.frozen, on.frozen_times),
+                                      ("lost", st.lost, on.lost_times)):
+                for i in np.flatnonzero(mask):
+                    if times.get(int(i) + 1) == t:
+                        emit({"event": kind, "t": t, "sensor": int(i) + 1})
+            if st.detected and not was_det:     # the detector says which sensors alarm
+                emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(st.alarm)]})
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()

@@ -78,6 +78,7 @@ class FDIResult:
     frozen_times: dict = field(default_factory=dict)
     lost: np.ndarray | None = None         # (T, n_y) bool: lost sensors, flagged (Detector(lost=N))
     lost_times: dict = field(default_factory=dict)
+    alarm: np.ndarray | None = None        # (T, n_y) bool: the sensors that alarm (statistic over, or flagged)
 
     def summary(self) -> dict:
         n_missing = int(self.missing.any(axis=-1).sum()) if self.missing is not None else 0
@@ -289,7 +290,7 @@ class Detector:
 
     # ------------------------------------------------------------------ whole record
     def run(self, t, y) -> FDIResult:
-        """Decisions on a whole record (T, n_y) in one block."""
+        """Decisions on a whole record (T, n_y) in one block; the result carries the first alarm times."""
         state = self.state()
         res = self.process(state, t, y)
         res.detection_time, res.isolation_times = state.detection_time, dict(state.isolation_times)
@@ -297,9 +298,10 @@ class Detector:
         res.lost_times = dict(state.lost_times)
         return res
 
-    def state(self) -> StreamState:
-        """A fresh state for :meth:`process` (a stream that has not started)."""
-        return StreamState()
+    def state(self, dt: float | None = None) -> StreamState:
+        """A fresh state for :meth:`process` (a stream that has not started); ``dt``: the sample spacing when
+        it is known before the first block (a live stream), else it comes from the first block."""
+        return StreamState(dt=None if dt is None else float(dt))
 
     def run_chunks(self, blocks, state: StreamState | None = None):
         """Decisions on a record given as consecutive blocks ``(t, y)``, yielding one :class:`FDIResult`
@@ -310,25 +312,23 @@ class Detector:
         for t, y in blocks:
             yield self.process(state, t, y)
 
-    def process(self, state: StreamState, t, y) -> FDIResult:
-        """One block of a stream (see :meth:`run_chunks`); updates ``state``."""
-        t = np.asarray(t, dtype=np.float64)
-        obs = self.obs
+    def _check_times(self, state: StreamState, t) -> float | None:
+        """The sample spacing of a block that goes on from ``state`` (ValueError names ``t``)."""
         if t.size == 0:
             raise ValueError("t: empty block")
         if state.t_last is None:
-            dt = uniform_dt(t) if t.size > 1 else None
-        else:
-            dt = state.dt
-            gap = t[0] - state.t_last
-            if not abs(gap - dt) <= 1e-4 * dt + 1e-12:
-                raise ValueError(f"t: block starts {gap:.6g} s after the previous one, not one sample spacing "
-                                 f"({dt:.6g} s)")
-            if t.size > 1 and abs(uniform_dt(t) - dt) > 1e-4 * dt:
-                raise ValueError("t: the sample spacing changed between blocks")
-        y_used, missing, invalid = screen(y, state.y_last)
-        if y_used.shape[-1] != obs.system.n_y:
-            raise ValueError(f"y: expected {obs.system.n_y} sensors, got {y_used.shape[-1]}")
+            return uniform_dt(t) if t.size > 1 else state.dt
+        dt = state.dt
+        gap = t[0] - state.t_last
+        if not abs(gap - dt) <= 1e-4 * dt + 1e-12:
+            raise ValueError(f"t: block starts {gap:.6g} s after the previous one, not one sample spacing "
+                             f"({dt:.6g} s)")
+        if t.size > 1 and abs(uniform_dt(t) - dt) > 1e-4 * dt:
+            raise ValueError("t: the sample spacing changed between blocks")
+        return dt
+
+    def _flags(self, state: StreamState, y, invalid) -> tuple[np.ndarray, np.ndarray]:
+        """(frozen, lost) (T, n_y) bool for the raw readings ``y`` of a block, going on from ``state``."""
         frozen = np.zeros_like(invalid)
         if self.frozen:
             frozen, state.frozen_run = frozen_mask(y, self.frozen, state.y_raw_last, state.frozen_run)
@@ -336,67 +336,106 @@ class Detector:
         lost = np.zeros_like(invalid)
         if self.lost:
             lost, state.lost_run = lost_mask(y, self.lost, state.lost_run)
-        flagged = invalid | frozen | lost
-        design = obs.design
-        if state.z is None:
-            if dt is None:
-                raise ValueError("t: the first block needs at least 2 samples (the spacing comes from the data)")
-            z = design.filter(y_used, dt, z0="steady")
-        else:
-            z = design.filter(np.concatenate([state.y_last[None], y_used]), dt, z0=state.z)[1:]
-        x_hat = obs.tstar(z)
-        y_hat = obs.system.h(x_hat)
-        r = np.abs(y_used - y_hat)
-        prev = np.concatenate([state.r_last[None], r]) if state.r_last is not None else r
-        dr = differentiated(prev, dt)[1:] if state.r_last is not None else differentiated(r, dt)
+        return frozen, lost
+
+    def _statistics(self, state: StreamState, t, r, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(live, r̃, g) of a block: the samples decided (t ≥ t_start), the differentiated residual (book
+        eq-diff-residual, going on from the last residual of ``state``) and, for a CUSUM detector, its
+        statistics g_i (the recursion from the last g of ``state``)."""
         live = t >= self.t_start - 1e-12
+        if state.r_last is not None:
+            dr = differentiated(np.concatenate([state.r_last[None], r]), dt)[1:]
+        else:
+            dr = differentiated(r, dt)
         g = None
         if self.cusum is not None:
             c = self.cusum
             g = np.zeros_like(r)
             k0 = int(np.argmax(live)) if live.any() else r.shape[0]     # t increases: live is a suffix
             g[k0:] = lindley((r[k0:] - c["mu"]) / c["sd"] - c["drift"], state.g if state.g is not None else 0.0)
-            over = g > c["h"]
-            det = over.any(axis=-1) | flagged.any(axis=-1)
-            iso = over | flagged
             state.g = g[-1].copy()
+        return live, dr, g
+
+    def decide(self, r, dr, live, flagged, g=None, dr_valid=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The decision rule, once, for samples (T, n_y) of any driver (whole record, blocks, one sample):
+        (alarm (T, n_y), detected (T,), isolated (T, n_y)).
+
+        * The paper's rule: sensor i alarms when r_i > τ_i (book eq-tau) at a decided sample, and is isolated
+          when r̃_i > r_Δ (book eq-rdelta); ``dr_valid`` (T,) marks the samples whose r̃ has a previous
+          residual (False for the first sample of a stream).
+        * The CUSUM on r_i: sensor i alarms and is isolated when g_i > h_i.
+        * A flagged reading (invalid, frozen or lost) alarms and isolates its sensor whatever the thresholds.
+
+        A fault is detected at a sample where any sensor alarms."""
+        if self.cusum is not None:
+            over = g > self.cusum["h"]
+            alarm, iso = over | flagged, over | flagged
         else:
-            det = (live & np.any(r > self.tau, axis=-1)) | flagged.any(axis=-1)
-            iso = (live[:, None] & (dr > self.r_delta)) | flagged
-            if state.r_last is None:
-                iso[0] = flagged[0]
-        if state.detection_time is None and det.any():
-            state.detection_time = float(t[np.argmax(det)])
-        for i in range(r.shape[-1]):
-            if i + 1 not in state.isolation_times and iso[:, i].any():
-                state.isolation_times[i + 1] = float(t[np.argmax(iso[:, i])])
-            if i + 1 not in state.invalid_times and invalid[:, i].any():
-                state.invalid_times[i + 1] = float(t[np.argmax(invalid[:, i])])
-            if i + 1 not in state.frozen_times and frozen[:, i].any():
-                state.frozen_times[i + 1] = float(t[np.argmax(frozen[:, i])])
-            if i + 1 not in state.lost_times and lost[:, i].any():
-                state.lost_times[i + 1] = float(t[np.argmax(lost[:, i])])
-        state.z, state.y_last, state.r_last, state.t_last, state.dt = z[-1].copy(), y_used[-1].copy(), r[-1], t[-1], dt
-        state.n_samples += t.size
-        state.n_missing += int(missing.any(axis=-1).sum())
-        return FDIResult(t, y_used, y_hat, r, dr, det, iso, self.tau, self.r_delta, self.t_start,
-                         _first(t, det), {i + 1: _first(t, iso[:, i]) for i in range(r.shape[-1]) if iso[:, i].any()},
-                         missing, invalid, {i + 1: _first(t, invalid[:, i]) for i in range(r.shape[-1])
-                                            if invalid[:, i].any()}, x_hat, g, frozen,
-                         {i + 1: _first(t, frozen[:, i]) for i in range(r.shape[-1]) if frozen[:, i].any()},
-                         lost, {i + 1: _first(t, lost[:, i]) for i in range(r.shape[-1]) if lost[:, i].any()})
+            alarm = (live[:, None] & (r > self.tau)) | flagged
+            ok = live if dr_valid is None else live & dr_valid
+            iso = (ok[:, None] & (dr > self.r_delta)) | flagged
+        return alarm, alarm.any(axis=-1), iso
+
+    def _step_block(self, state: StreamState, t, y_raw, y_used, missing, invalid, y_hat, dt):
+        """What every driver does once it has ŷ for a block: the statistics, the decision (:meth:`decide`),
+        the first alarm times and the counts, all kept in ``state``; returns the block's arrays."""
+        frozen, lost = self._flags(state, y_raw, invalid)
+        flagged = invalid | frozen | lost
+        r = np.abs(y_used - y_hat)
+        first = state.r_last is None
+        live, dr, g = self._statistics(state, t, r, dt)
+        dr_valid = None
+        if first:
+            dr_valid = np.ones(t.shape, bool)
+            dr_valid[0] = False
+        alarm, det, iso = self.decide(r, dr, live, flagged, g, dr_valid)
+        state.record(t, det, iso, invalid, frozen, lost, missing)
+        state.r_last, state.y_last, state.t_last, state.dt = r[-1].copy(), y_used[-1].copy(), float(t[-1]), dt
+        return dict(r=r, dr=dr, g=g, alarm=alarm, detected=det, isolated=iso, frozen=frozen, lost=lost)
+
+    def process(self, state: StreamState, t, y) -> FDIResult:
+        """One block of a stream (see :meth:`run_chunks`); updates ``state``."""
+        t = np.asarray(t, dtype=np.float64)
+        obs = self.obs
+        dt = self._check_times(state, t)
+        y_used, missing, invalid = screen(y, state.y_last)
+        if y_used.shape[-1] != obs.system.n_y:
+            raise ValueError(f"y: expected {obs.system.n_y} sensors, got {y_used.shape[-1]}")
+        if state.z is None:
+            if dt is None:
+                raise ValueError("t: the first block needs at least 2 samples (the spacing comes from the data)")
+            z = obs.design.filter(y_used, dt, z0="steady")
+        else:
+            z = obs.design.filter(np.concatenate([state.y_last[None], y_used]), dt, z0=state.z)[1:]
+        x_hat = obs.tstar(z)
+        y_hat = obs.system.h(x_hat)
+        b = self._step_block(state, t, y, y_used, missing, invalid, y_hat, dt)
+        state.z = z[-1].copy()
+        n = y_used.shape[-1]
+
+        def firsts(mask):
+            return {i + 1: _first(t, mask[:, i]) for i in range(n) if mask[:, i].any()}
+        return FDIResult(t=t, y=y_used, y_hat=y_hat, r=b["r"], dr=b["dr"], detected=b["detected"],
+                         isolated=b["isolated"], tau=self.tau, r_delta=self.r_delta, t_start=self.t_start,
+                         detection_time=_first(t, b["detected"]), isolation_times=firsts(b["isolated"]),
+                         missing=missing, invalid=invalid, invalid_times=firsts(invalid), x_hat=x_hat, g=b["g"],
+                         frozen=b["frozen"], frozen_times=firsts(b["frozen"]), lost=b["lost"],
+                         lost_times=firsts(b["lost"]), alarm=b["alarm"])
 
     # ------------------------------------------------------------------ online
     def online(self, dt: float, nan_policy: str = "hold") -> OnlineDetector:
+        """The detector one sample at a time, for a live stream (:class:`OnlineDetector`)."""
         return OnlineDetector(self, dt, nan_policy)
 
 
 @dataclass
 class StreamState:
-    """What a detector carries from one block of a stream to the next."""
+    """What a detector carries from one block of a stream to the next (or from one sample to the next):
+    the filter's state, the last reading and residual, the CUSUM statistics, the runs of frozen and
+    missing readings, the first alarm times, and the counts."""
 
     z: np.ndarray | None = None
-    y_last: np.ndarray | None = None
+    y_last: np.ndarray | None = None     # the last reading as it entered the filter
     r_last: np.ndarray | None = None
     g: np.ndarray | None = None          # the CUSUM statistics at the last sample (CUSUM detectors)
     t_last: float | None = None
@@ -405,12 +444,23 @@ class StreamState:
     isolation_times: dict = field(default_factory=dict)
     invalid_times: dict = field(default_factory=dict)
     frozen_times: dict = field(default_factory=dict)
+    lost_times: dict = field(default_factory=dict)
     y_raw_last: np.ndarray | None = None     # the last reading as read (the frozen-reading check)
     frozen_run: np.ndarray | None = None     # equal consecutive readings up to it, per sensor
-    lost_times: dict = field(default_factory=dict)
     lost_run: np.ndarray | None = None       # missing readings in a row up to the last one, per sensor
     n_samples: int = 0
     n_missing: int = 0
+
+    def record(self, t, detected, isolated, invalid, frozen, lost, missing) -> None:
+        """Keep the first time of each kind of alarm per sensor, and count the samples of a block."""
+        if self.detection_time is None and detected.any():
+            self.detection_time = float(t[np.argmax(detected)])
+        for times, mask in ((self.isolation_times, isolated), (self.invalid_times, invalid),
+                            (self.frozen_times, frozen), (self.lost_times, lost)):
+            for i in np.flatnonzero(mask.any(axis=0)):
+                times.setdefault(int(i) + 1, float(t[np.argmax(mask[:, i])]))
+        self.n_samples += int(t.size)
+        self.n_missing += int(missing.any(axis=-1).sum())
 
     def summary(self) -> dict:
         return _summary(self)
@@ -418,84 +468,54 @@ class StreamState:
 
 @dataclass
 class OnlineStep:
+    """One sample's statistics and decisions (``kkl-fdi detect -`` reports its rising edges)."""
+
     r: np.ndarray
     dr: np.ndarray
     detected: bool
     isolated: np.ndarray
     missing: bool
-    invalid: np.ndarray | None = None   # (n_y,) bool: the sensors whose reading was invalid
+    invalid: np.ndarray                 # (n_y,) bool: the sensors whose reading was invalid
+    frozen: np.ndarray                  # (n_y,) bool: the sensors whose reading is frozen
+    lost: np.ndarray                    # (n_y,) bool: the sensors that are lost (missing N times in a row)
+    alarm: np.ndarray                   # (n_y,) bool: the sensors that alarm (their statistic over, or flagged)
     g: np.ndarray | None = None         # (n_y,): the CUSUM statistics (CUSUM detectors)
-    frozen: np.ndarray | None = None    # (n_y,) bool: the sensors whose reading is frozen
-    lost: np.ndarray | None = None      # (n_y,) bool: the sensors that are lost (missing N times in a row)
 
 
 class OnlineDetector:
-    """The detector one sample at a time; decisions equal :meth:`Detector.run` on the same record."""
+    """The detector one sample at a time: :meth:`step` processes one sample on a :class:`StreamState`,
+    through the same statistics and the same rule (:meth:`Detector.decide`) as the whole record; only ŷ
+    comes from the observer's step-wise form (numpy, no per-sample torch call). The decisions equal
+    :meth:`Detector.run` on the same record."""
 
     def __init__(self, det: Detector, dt: float, nan_policy: str = "hold"):
         self.det = det
-        self.dt = float(dt)
         self.obs = det.obs.online(dt, nan_policy=nan_policy)
-        self.r_prev = None
-        self.g = np.zeros(det.obs.system.n_y)
-        self.detection_time = None
-        self.isolation_times: dict[int, float] = {}
-        self.invalid_times: dict[int, float] = {}
-        self.frozen_times: dict[int, float] = {}
-        self.y_raw_last = None
-        self.frozen_run = None
-        self.lost_times: dict[int, float] = {}
-        self.lost_run = None
-        self.n_samples = 0
-        self.n_missing = 0
+        self.state = det.state(dt)
+
+    def __getattr__(self, name):
+        if name in ("detection_time", "isolation_times", "invalid_times", "frozen_times", "lost_times",
+                    "n_samples", "n_missing", "dt"):
+            return getattr(self.__dict__["state"], name)
+        raise AttributeError(name)
 
     def step(self, t_k: float, y_k) -> OnlineStep:
+        st = self.state
+        t = np.array([float(t_k)])
         n_before = self.obs.n_nan
-        y_raw = np.array(y_k, dtype=np.float64)
+        y_raw = np.array(y_k, dtype=np.float64).reshape(1, -1)
         _, y_hat = self.obs.step(y_k)
-        y_used = self.obs.y_prev  # the sample as it entered the filter (held where missing or invalid)
         miss, inv = self.obs.last_flags
-        frozen = np.zeros(inv.shape, bool)
-        if self.det.frozen:
-            m, self.frozen_run = frozen_mask(y_raw[None], self.det.frozen, self.y_raw_last, self.frozen_run)
-            frozen, self.y_raw_last = m[0], y_raw
-            for i in np.flatnonzero(frozen):
-                self.frozen_times.setdefault(int(i) + 1, float(t_k))
-        lost = np.zeros(inv.shape, bool)
-        if self.det.lost:
-            m, self.lost_run = lost_mask(y_raw[None], self.det.lost, self.lost_run)
-            lost = m[0]
-            for i in np.flatnonzero(lost):
-                self.lost_times.setdefault(int(i) + 1, float(t_k))
-        inv_only, inv = inv, inv | frozen | lost
+        y_used = self.obs.y_prev[None]   # the sample as it entered the filter (held where missing or invalid)
         missing = bool(self.obs.n_nan > n_before and miss.any())
-        r = np.abs(y_used - y_hat)
-        dr = np.zeros_like(r) if self.r_prev is None else np.abs(r - self.r_prev) / self.dt
-        live = t_k >= self.det.t_start - 1e-12
-        c = self.det.cusum
-        if c is not None:
-            if live:
-                self.g = np.maximum(0.0, self.g + (r - c["mu"]) / c["sd"] - c["drift"])
-            over = self.g > c["h"]
-            detected = bool(over.any() or inv.any())
-            isolated = over | inv
-        else:
-            detected = bool((live and (r > self.det.tau).any()) or inv.any())
-            isolated = ((dr > self.det.r_delta) & live & (self.r_prev is not None)) | inv
-        if detected and self.detection_time is None:
-            self.detection_time = float(t_k)
-        for i in np.flatnonzero(isolated):
-            self.isolation_times.setdefault(int(i) + 1, float(t_k))
-        for i in np.flatnonzero(inv_only):
-            self.invalid_times.setdefault(int(i) + 1, float(t_k))
-        self.r_prev = r
-        self.n_samples += 1
-        self.n_missing += int(missing)
-        return OnlineStep(r, dr, detected, isolated, missing, inv_only, self.g.copy() if c is not None else None,
-                          frozen, lost)
+        b = self.det._step_block(st, t, y_raw, y_used, (miss & missing)[None], inv[None], np.asarray(y_hat)[None],
+                                 st.dt)
+        return OnlineStep(r=b["r"][0], dr=b["dr"][0], detected=bool(b["detected"][0]), isolated=b["isolated"][0],
+                          missing=missing, invalid=inv, frozen=b["frozen"][0], lost=b["lost"][0],
+                          alarm=b["alarm"][0], g=None if b["g"] is None else b["g"][0].copy())
 
     def summary(self) -> dict:
-        return _summary(self)
+        return _summary(self.state)
 
 
 def _summary(s, n_missing: int | None = None, n_samples: int | None = None) -> dict:
