@@ -1,6 +1,9 @@
 import numpy as np
 import pytest
 
+# the small trained observers shared by several test files (session fixtures)
+from _models import cusum_model, daily_model, model  # noqa: F401
+
 from kkl_fdi import ObserverDesign, kuramoto
 
 
