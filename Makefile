@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: book book-dry test lint env clean site-check
+.PHONY: book book-dry test test-fast lint env clean site-check
 
 env: $(STAMP)
 
@@ -27,6 +27,10 @@ book-dry: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# the tests without the tiny build of the workflow (marker `workflow`): a quick check of a change
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not workflow" -q
 
 # ruff over the code and the notebooks, and nbstripout --verify (committed notebooks carry no outputs)
 lint: $(STAMP)
