@@ -117,3 +117,38 @@ def test_thresholds_bad_input_and_config_refusal(system, design, tmp_path):
         thresholds.load_thresholds(tmp_path / "obs", "detection", expect={"sigma_v": 0.05})
     with pytest.raises(FileNotFoundError, match="thresholds"):
         thresholds.load_thresholds(tmp_path, "detection")
+
+
+def test_tau_empirical_is_the_largest_residual_after_the_transient_per_sensor():
+    t = np.linspace(0.0, 2.0, 201)
+    r = np.zeros((2, t.size, 3))
+    r[0, 10, 0] = 9.0                      # before t_start: ignored
+    r[1, 150, 0], r[0, 120, 1], r[1, 200, 2] = 0.5, 0.7, 0.3
+    assert bounds.tau_empirical(r, t, 1.0) == [0.5, 0.7, 0.3]
+    assert bounds.tau_empirical(r, t, 0.0)[0] == 9.0
+    with pytest.raises(ValueError, match="^t_start:"):
+        bounds.tau_empirical(r, t, 3.0)
+    with pytest.raises(ValueError, match="^r:"):
+        bounds.tau_empirical(r[0], t, 1.0)
+
+
+def test_r_delta_rules_paper_noisy_filtered():
+    t = np.linspace(0.0, 1.0, 101)
+    dt = float(t[1] - t[0])
+    rng = np.random.default_rng(0)
+    clean = np.abs(np.sin(t))[None, :, None] * np.ones((2, 1, 2))
+    noisy = clean + 0.02 * np.abs(rng.normal(size=clean.shape))
+    rules = bounds.r_delta_rules(clean, noisy, t, 0.2, 0.05)
+    assert set(rules) == set(bounds.R_DELTA_RULES)
+    assert rules["paper"]["r_delta"] == bounds.r_delta(clean, t, 0.2)["r_delta"]
+    assert rules["noisy"]["r_delta"] == bounds.r_delta(noisy, t, 0.2)["r_delta"]
+    assert rules["filtered"]["r_delta"] == bounds.r_delta(bounds.smooth(noisy, dt, 0.05), t, 0.2)["r_delta"]
+    # noise raises the threshold of the paper's definition, and the filter takes most of it away again
+    assert rules["paper"]["r_delta"] < rules["filtered"]["r_delta"] < rules["noisy"]["r_delta"]
+    # each rule's statistic reaches its own threshold on the runs it was calibrated on, after t_c
+    m = t >= 0.2
+    for rule, r in (("paper", clean), ("noisy", noisy), ("filtered", noisy)):
+        stat = bounds.isolation_statistic(r, dt, rule, 0.05)
+        assert stat[:, m].max() == pytest.approx(rules[rule]["r_delta"])
+    with pytest.raises(ValueError, match="^rule:"):
+        bounds.isolation_statistic(noisy, dt, "median", 0.05)

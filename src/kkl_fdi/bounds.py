@@ -1,4 +1,5 @@
-"""The bounds of Sec. III, evaluated numerically: Prop. 1, Lemma 1, Lemma exp_ineq, Prop. 2, τ_i, r_Δ.
+"""The bounds of Sec. III, evaluated numerically: Prop. 1, Lemma 1, Lemma exp_ineq, Prop. 2, τ_i, r_Δ, and
+the empirical thresholds the book uses beside them (τ_emp, the noise-aware variants of r_Δ).
 
 Notation as in the paper: ℓ_h, ℓ_{h_i} (output map), κ(V), c, ‖B‖ (design), ℓ_θ, ℓ_η (networks),
 ε̂ = max ‖z − T_θ(x)‖ and ε̂* = max ‖x − T*_η(z)‖ over the test set, ψ(w̄) of Assumption 1(ii), v̄, w̄.
@@ -130,6 +131,59 @@ def smooth(r: np.ndarray, dt: float, tau_f: float) -> np.ndarray:
     from scipy.signal import lfilter
     zi = (a * r[..., :1, :])
     return lfilter([1 - a], [1, -a], r, axis=-2, zi=zi)[0]
+
+
+#: The rules for r_Δ (book rem-rdelta-noise): the paper's definition on noise-free runs, the same maximum on
+#: noisy calibration runs (variant 1), and that maximum on the low-pass-filtered residual (variant 2).
+R_DELTA_RULES = ("paper", "noisy", "filtered")
+
+
+def r_delta_rules(r_clean: np.ndarray, r_noisy: np.ndarray, t: np.ndarray, t_c: float, tau_f: float) -> dict:
+    """The isolation threshold by each rule of :data:`R_DELTA_RULES`: {rule: :func:`r_delta` result}.
+
+    * ``paper``: book eq-rdelta (the paper's boxed empirical_threshold) on the fault-free, noise-free residuals
+      ``r_clean``, as the paper defines it;
+    * ``noisy``: the same maximum on the fault-free residuals ``r_noisy`` of noisy calibration runs (variant 1
+      of book rem-rdelta-noise: the threshold contains the noise floor);
+    * ``filtered``: the same maximum on ``r_noisy`` low-pass filtered with time constant ``tau_f`` before it is
+      differenced (variant 2 of book rem-rdelta-noise, :func:`smooth`; ``tau_f`` ≤ 0 leaves it
+      unfiltered).
+
+    ``r_clean`` and ``r_noisy`` are (runs, T, n_y) on the grid ``t``; the maximum runs over t_k ≥ ``t_c``.
+    A detector compares each rule's threshold with :func:`isolation_statistic` of the same rule.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    dt = float(t[1] - t[0])
+    return {"paper": r_delta(r_clean, t, t_c), "noisy": r_delta(r_noisy, t, t_c),
+            "filtered": r_delta(smooth(r_noisy, dt, tau_f), t, t_c)}
+
+
+def isolation_statistic(r: np.ndarray, dt: float, rule: str, tau_f: float) -> np.ndarray:
+    """The statistic that the r_Δ of ``rule`` (:func:`r_delta_rules`) is compared with: the differentiated
+    residual r̃ of book eq-diff-residual, of the residual low-pass filtered with ``tau_f`` for ``filtered``
+    (book rem-rdelta-noise, variant 2) and of the residual itself for ``paper`` and ``noisy``."""
+    if rule not in R_DELTA_RULES:
+        raise ValueError(f"rule: unknown r_Δ rule {rule!r}; choose from {R_DELTA_RULES}")
+    return differentiated(smooth(r, dt, tau_f) if rule == "filtered" else r, dt)
+
+
+# ----------------------------------------------------------------------------- τ_emp
+def tau_empirical(r: np.ndarray, t: np.ndarray, t_start: float) -> list[float]:
+    """τ^emp_i: the largest fault-free residual r_i of sensor i (book eq-residual-i) over the calibration runs
+    and the samples t_k ≥ ``t_start``, one threshold per sensor.
+
+    The empirical stand-in for τ_i of book eq-tau (sec-theory-tau): the same detection rule r_i > τ_i, with
+    the threshold read off noisy fault-free calibration runs (noise seeds of their own) instead of assembled
+    from the bounds. ``r`` is (runs, T, n_y) on the grid ``t``; ``t_start`` ends the filter's transient.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    r = np.asarray(r)
+    if r.ndim != 3 or r.shape[1] != t.size:
+        raise ValueError(f"r: expected (runs, {t.size} samples, sensors), got shape {r.shape}")
+    m = t >= t_start
+    if not m.any():
+        raise ValueError(f"t_start: {t_start} s lies after the last sample ({t[-1]} s)")
+    return r[:, m].max(axis=(0, 1)).tolist()
 
 
 # ----------------------------------------------------------------------------- the whole chain
