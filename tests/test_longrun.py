@@ -6,15 +6,15 @@ from kkl_fdi import longrun as L
 
 
 def test_spec_errors_name_the_parameter():
-    with pytest.raises(ValueError, match="hours_eval"):
+    with pytest.raises(ValueError, match="^hours_eval:"):
         L.LongRunSpec(hours_eval=0).validate()
-    with pytest.raises(ValueError, match="default_per_day"):
+    with pytest.raises(ValueError, match="^default_per_day:"):
         L.LongRunSpec(targets_per_day=[1.0], default_per_day=2.0).validate()
-    with pytest.raises(ValueError, match="targets_per_day"):
+    with pytest.raises(ValueError, match="^targets_per_day:"):
         L.LongRunSpec(targets_per_day=[1.0, -1.0]).validate()
-    with pytest.raises(ValueError, match="gumbel_s"):
+    with pytest.raises(ValueError, match="^gumbel_s:"):
         L.LongRunSpec(gumbel_s=120.0, block_s=60.0).validate()
-    with pytest.raises(ValueError, match="tail_s"):
+    with pytest.raises(ValueError, match="^tail_s:"):
         L.LongRunSpec(hours_calib=0.05, calib_record_hours=0.05, tail_s=60.0).validate()
 
 
@@ -73,7 +73,7 @@ def test_calibration_for_a_daily_rate_holds_on_fresh_data():
 
 def test_spec_refuses_bad_cusum_drifts():
     for bad in ([], [1.0, -1.0], [2.0, 1.0], [1.0, float("nan")], 1.0):
-        with pytest.raises(ValueError, match="cusum_drifts"):
+        with pytest.raises(ValueError, match="^cusum_drifts:"):
             L.LongRunSpec(cusum_drifts=bad).validate()
 
 
@@ -102,7 +102,7 @@ def test_tail_check_refuses_heavy_tails_and_added_up_excursions():
     added = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 1.0), 60)[:, 0])
     assert abs(white["xi"]) < 0.2 and not added["holds"] and added["xi"] > 0.6
     for bad in (np.ones(3), np.zeros(50), np.r_[np.ones(9), np.nan]):
-        with pytest.raises(ValueError, match="^maxima"):
+        with pytest.raises(ValueError, match="^maxima:"):
             L.tail_check(bad)
 
 
@@ -150,7 +150,7 @@ def test_default_method_is_ranked_on_what_detect_runs():
     assert m["rates"]["cusum-r"]["benchmark_isolation"] == pytest.approx(0.5)
     bad = {**ok, "cusum-r": {"per_day": 14.0, "per_day_95ci": [8.0, 25.0]}}
     assert L.choose_method(bench, "b", bad, 1.0, cost=cost, cost_labels=labels)["default"] == "paper"
-    with pytest.raises(ValueError, match="cost: no decisions"):
+    with pytest.raises(ValueError, match="^cost: no decisions"):
         L.choose_method(bench, "b", ok, 1.0, cost=cost, cost_labels={**labels, "cusum-r": "nowhere"})
 
 
@@ -170,3 +170,39 @@ def test_starts_raise_the_cusum_thresholds_and_the_validation_is_counted_again()
     assert out["validation"]["1"]["alarms"] == 0 and out["starts"]["records"] == 2
     low = L.with_start(cu, np.array([[1.0, 1.0]]), evalp)
     assert low["calibration"]["1"]["h"] == [5.0, 5.0] and low["validation"]["1"]["alarms"] >= 1
+
+
+def test_obtain_loads_a_study_saved_for_these_settings_and_refuses_another_in_the_build(tmp_path, monkeypatch):
+    """obtain loads the saved summary, validation part and cost table when the summary's spec, observer weights
+    and cost sizes are the ones asked for (it computes nothing then); inside the book's workflow another
+    setting is refused, naming the key that differs and the job that makes the study."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    from kkl_fdi.artifacts import MissingArtifactError, atomic_write_json
+    from kkl_fdi.layout import longrun_cost_path, longrun_summary_path
+    spec = L.LongRunSpec()
+    obs = SimpleNamespace(config=lambda: {"weights_sha256": "w1", "variant": "v"}, meta={"dt": 0.0075})
+    arrays = {k: np.zeros((1, 4, 5), np.float32) for k in L.ARRAYS}
+    L.save_part({"part": "eval", **arrays, "timing": {}, "grid": {}, "dt": 0.0075, "cusum": None},
+                L.part_stem(tmp_path, "eval"), spec, obs.config())
+    saved = {"spec": spec.to_dict(), "observer": obs.config(), "cost": {"seeds": 2, "fault_free": 3, "seconds": 1.5}}
+    atomic_write_json(longrun_summary_path(tmp_path), saved)
+    pd.DataFrame({"run": [0, 1]}).to_csv(longrun_cost_path(tmp_path), index=False)
+
+    def computed(*args, **kwargs):
+        raise AssertionError("obtain computed a study that is saved")
+    monkeypatch.setattr(L.study, "run_parts", computed)
+    s, ev, dec = L.obtain(tmp_path, obs, tmp_path / "obs", spec, 2, 3)
+    assert s == saved and ev["part"] == "eval" and ev["r_max"].shape == (1, 4, 5) and list(dec["run"]) == [0, 1]
+    monkeypatch.setenv("KKL_FDI_BUILD", "1")
+    assert L.obtain(tmp_path, obs, tmp_path / "obs", spec, 2, 3)[0] == saved
+    with pytest.raises(MissingArtifactError, match=r"^long-run study under .*cost\.seeds \(expected 4, found 2\).*"
+                                                   r"long_main_gather"):
+        L.obtain(tmp_path, obs, tmp_path / "obs", spec, 4, 3)
+    other = SimpleNamespace(config=lambda: {"weights_sha256": "w2"}, meta=obs.meta)
+    with pytest.raises(MissingArtifactError, match=r"^long-run study under .*observer\.weights_sha256"):
+        L.obtain(tmp_path, other, tmp_path / "obs", spec, 2, 3)
+    with pytest.raises(MissingArtifactError, match=r"^long-run study under .*spec\.hours_eval"):
+        L.obtain(tmp_path, obs, tmp_path / "obs", L.LongRunSpec(hours_eval=12.0), 2, 3)
