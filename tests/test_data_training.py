@@ -53,7 +53,7 @@ def test_noise_is_recorded(system, design):
                                      (dict(n_samples=1), "n_samples"), (dict(burn_in=5.0), "burn_in")])
 def test_bad_generation_parameters(system, design, kw, name):
     args = dict(t_end=3.0, n_samples=401, burn_in=1.0) | kw
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises(ValueError, match=f"^{name}:"):
         generate(system, design, 2, 0, **args)
 
 
@@ -124,11 +124,11 @@ def test_training_is_deterministic(system, design, variant):
 
 def test_bad_training_parameters(system, design):
     ds = small(system, design)
-    with pytest.raises(ValueError, match="variant"):
+    with pytest.raises(ValueError, match="^variant:"):
         train(system, design, ds, "lstm", epochs=1, progress=False)
-    with pytest.raises(ValueError, match="epochs"):
+    with pytest.raises(ValueError, match="^epochs:"):
         train(system, design, ds, "paper", epochs=0, progress=False)
-    with pytest.raises(ValueError, match="lambda_pde"):
+    with pytest.raises(ValueError, match="^lambda_pde:"):
         train(system, design, ds, "paper", epochs=1, lambda_pde=-1, progress=False)
 
 
@@ -170,7 +170,7 @@ def test_observer_rejects_bad_records(system, design):
         obs.estimate(ds.t[::-1], ds.y[0])
     with pytest.raises(ValueError, match=r"^y:"):
         obs.estimate(ds.t, ds.y[0, :, :4])
-    with pytest.raises(ValueError, match="variant"):
+    with pytest.raises(ValueError, match="^variant:"):
         KKLObserver(system, design, "lstm", T, Ts)
 
 
@@ -190,7 +190,8 @@ def test_obtain_observer_loads_only_what_matches_and_never_trains_in_the_build(s
     assert obs2["paper"].meta["training"] == obs.meta["training"]
     assert "paper" in pipeline.open_chain(root, "t")[4]             # None: every trained variant
     monkeypatch.setenv("KKL_FDI_BUILD", "1")
-    with pytest.raises(RuntimeError, match="training job makes it"):
+    with pytest.raises(MissingArtifactError, match=r"^observer 'paper' under .*: made with other settings: epochs "
+                       r"\(expected 2, found 1\); in the book's workflow the training job makes it"):
         pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})
     monkeypatch.delenv("KKL_FDI_BUILD")
     assert pipeline.obtain_observer("paper", root, **{**kw, "epochs": 2})[1] == "trained"
@@ -274,5 +275,5 @@ def test_a_dataset_refiltered_through_a_slower_filter_is_the_one_generated_with_
     np.testing.assert_array_equal(got.z, want.z)
     assert got.config["design"] == slow.config() and got.config["burn_in"] == pytest.approx(slow.burn_in_time(1e-3))
     assert got.config["burn_in"] > ds.config["burn_in"] and got.pairs()[1].shape[-1] == slow.n_z
-    with pytest.raises(ValueError, match="design"):
+    with pytest.raises(ValueError, match="^design:"):
         refiltered(ds, ObserverDesign(3, 2))

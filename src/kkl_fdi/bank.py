@@ -24,6 +24,7 @@ import numpy as np
 
 from .data import Dataset
 from .design import ObserverDesign
+from .layout import bank_member
 from .observer import KKLObserver
 from .systems import make_system
 from .utils import wrap
@@ -78,13 +79,13 @@ def train_bank(system, design, train_ds, val_ds=None, variant: str = "geometry",
 def save_bank(bank: dict, directory) -> Path:
     directory = Path(directory)
     for s, (obs, _) in bank.items():
-        obs.save(directory / f"without_{s}")
+        obs.save(directory / bank_member(s))
     return directory
 
 
 def load_bank(directory, n_y: int) -> dict:
     """{i: KKLObserver} for i = 1..n_y, from :func:`save_bank`'s folder."""
-    return {s: KKLObserver.load(Path(directory) / f"without_{s}") for s in range(1, n_y + 1)}
+    return {s: KKLObserver.load(Path(directory) / bank_member(s)) for s in range(1, n_y + 1)}
 
 
 def bank_residuals(bank: dict, system, t, y, periodic: bool | None = None) -> np.ndarray:

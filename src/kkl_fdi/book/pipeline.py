@@ -1,36 +1,53 @@
-"""Where the notebooks' artefacts live and how later notebooks load them.
+"""How the notebooks' artefacts are made and how later notebooks load them: the recipes of a chain of
+notebooks (setup, datasets, observers, the bank), shared by the notebooks and the build's jobs.
 
-Layout under :func:`kkl_fdi.artifacts.artifacts_dir`::
-
-    setup.json                  system + observer design   (notebook 01)
-    data/{train,val,test,test_noisy}.npz/.json   datasets  (notebook 02)
-    observers/{paper,geometry}/ weights + config           (notebook 03)
-    observers/default.json      which variant the later notebooks use (notebook 03)
+Where each artefact lives is :mod:`kkl_fdi.layout`'s business. The recipes' parameters are named here once
+(:data:`SETUP_KEYS`, :data:`DATA_KEYS`, :data:`OBSERVER_PARAMETERS`, :data:`BANK_KEYS`); the workflow
+(``workflow/jobs.py``) takes its jobs' parameters from them. Importing this module is light (no torch): the
+workflow reads these names when it plans the build.
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..artifacts import artifacts_dir, atomic_write_json, config_hash, require
-from ..data import Dataset, system_and_design
-from ..design import ObserverDesign
-from ..layout import default_variant, observer_dir, set_default_variant  # noqa: F401  (the notebooks call them here)
-from ..observer import KKLObserver
+from ..artifacts import artifacts_dir, atomic_write_json, config_hash, obtain, require
+from ..layout import (  # noqa: F401  (the notebooks call default_variant, observer_dir, set_default_variant here)
+    bank_dir,
+    bank_observer_dir,
+    case_path,
+    data_dir,
+    dataset_files,
+    default_variant,
+    generation_path,
+    is_observer_dir,
+    observer_dir,
+    observers_dir,
+    set_default_variant,
+    setup_path,
+)
 
+if TYPE_CHECKING:
+    from ..data import Dataset
+    from ..design import ObserverDesign
+    from ..observer import KKLObserver
+
+#: The datasets of notebook 2 (:func:`dataset_recipes`).
 DATASETS = ("train", "val", "test", "test_noisy")
 
 
 def save_setup(system, design: ObserverDesign, root=None) -> Path:
     cfg = {"system": system.config, "design": design.config()}
-    p = artifacts_dir(root) / "setup.json"
+    p = setup_path(root)
     atomic_write_json(p, dict(cfg, hash=config_hash(cfg)))
     return p
 
 
 def load_setup(root=None):
     """(system, design, config) saved by notebook 01."""
-    p = require(artifacts_dir(root) / "setup.json", "setup")
+    from ..data import system_and_design
+    p = require(setup_path(root), "setup")
     cfg = json.loads(p.read_text())
     cfg.pop("hash", None)
     system, design = system_and_design(cfg)
@@ -40,10 +57,11 @@ def load_setup(root=None):
 def dataset_path(name: str, root=None) -> Path:
     if name not in DATASETS:
         raise ValueError(f"name: unknown dataset {name!r}; choose one of {DATASETS}")
-    return artifacts_dir(root) / "data" / f"{name}.npz"
+    return dataset_files(name, root)[0]
 
 
 def load_dataset(name: str, root=None, expect: dict | None = None) -> Dataset:
+    from ..data import Dataset
     return Dataset.load(dataset_path(name, root), expect=expect)
 
 
@@ -59,7 +77,7 @@ def trained_variants(root=None, default_first: bool = True) -> list:
     from ..models import VARIANTS
     have = [v for v in VARIANTS if (observer_dir(v, root) / "weights.pt").exists()]
     if not have:
-        raise FileNotFoundError(f"no trained observer under {artifacts_dir(root) / 'observers'}; run notebook 03")
+        raise FileNotFoundError(f"no trained observer under {observers_dir(root)}; run notebook 03")
     if not default_first:
         return have
     default = default_variant(root)
@@ -68,6 +86,7 @@ def trained_variants(root=None, default_first: bool = True) -> list:
 
 def load_observer(variant: str | None = None, root=None, expect: dict | None = None) -> KKLObserver:
     """The observer of ``variant`` (default: the one notebook 03 chose), checked against ``expect``."""
+    from ..observer import KKLObserver
     variant = variant or default_variant(root)
     return KKLObserver.load(observer_dir(variant, root), expect=expect)
 
@@ -79,16 +98,18 @@ def trained_observers(root=None, variants=None) -> dict:
     return {v: load_observer(v, root) for v in variants}
 
 
-
 # ------------------------------------------------------------------------------- trained observers
 #: The settings that decide a trained observer, besides its variant and its training data.
 TRAINING_KEYS = ("epochs", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v", "hidden", "layers", "seed",
                  "precision")
+#: The parameters of notebook 3 that decide a trained observer (:func:`observer_settings`): the training
+#: settings, with ``noise_v_geometry`` in place of ``noise_v`` (the augmentation applies to the geometry-aware
+#: observer only).
+OBSERVER_PARAMETERS = tuple("noise_v_geometry" if k == "noise_v" else k for k in TRAINING_KEYS)
 
 
 def observer_settings(variant: str, params: dict) -> dict:
-    """Training settings of ``variant`` from notebook 3's parameters (the noise augmentation
-    ``noise_v_geometry`` applies to the geometry-aware observer only)."""
+    """Training settings of ``variant`` from notebook 3's parameters (:data:`OBSERVER_PARAMETERS`)."""
     out = {k: params[k] for k in TRAINING_KEYS if k != "noise_v"}
     out["noise_v"] = float(params["noise_v_geometry"]) if variant == "geometry" else 0.0
     return out
@@ -102,23 +123,23 @@ def bank_settings(variant: str, params: dict) -> dict:
     return out
 
 
-def _saved_observer(d, want: dict, hidden: int | None = None):
-    """(the observer saved in ``d``, "") when it was trained with the settings and data ``want`` (and,
-    given ``hidden``, that width), else (None, why not)."""
-    if not (d / "config.json").exists():
-        return None, "no saved observer"
+def _saved_observer(d):
+    """The observer saved in ``d``, or None when there is none or it does not load."""
+    from ..observer import KKLObserver
+    if not is_observer_dir(d):
+        return None
     try:
-        obs = KKLObserver.load(d)
-    except ValueError as e:
-        return None, str(e)
-    if _same_training(obs.meta.get("training", {}), want) and (hidden is None or obs.Tstar.hidden == hidden):
-        return obs, ""
-    return None, "the saved observer was trained with other settings or data"
+        return KKLObserver.load(d)
+    except ValueError:
+        return None
 
 
-def _same_training(saved: dict, want: dict) -> bool:
-    from ..artifacts import diff_keys
-    return not diff_keys(want, {k: saved.get(k, "<missing>") for k in want})
+def _training_of(obs, network: bool = False) -> dict | None:
+    """What a saved observer was trained with (its training settings and data), compared by
+    :func:`kkl_fdi.artifacts.obtain`; with ``network``, its networks' width as built (``hidden``)."""
+    if obs is None:
+        return None
+    return {**obs.meta.get("training", {}), **({"hidden": obs.Tstar.hidden} if network else {})}
 
 
 def obtain_observer(variant: str, root=None, progress: bool = False, **settings):
@@ -127,23 +148,20 @@ def obtain_observer(variant: str, root=None, progress: bool = False, **settings)
 
     A saved observer is reused only when it was trained with exactly these settings on exactly this
     training set; otherwise it is trained now (notebook 3's recipe, :func:`kkl_fdi.training.train`)
-    and saved. Inside the book's workflow the training job has already made it, and a mismatch raises
-    instead of training inside a notebook."""
-    from ..artifacts import build_mode
+    and saved (:func:`kkl_fdi.artifacts.obtain`). Inside the book's workflow the training job has already
+    made it, and a mismatch raises instead of training inside a notebook."""
     missing = [k for k in TRAINING_KEYS if k not in settings]
     if missing:
         raise ValueError(f"settings: missing training setting(s) {missing}")
-    system, design, _ = load_setup(root)
+    load_setup(root)            # a missing setup names notebook 01 first
     train_ds = load_dataset("train", root)
     want = {**{k: settings[k] for k in TRAINING_KEYS}, "train_data": train_ds.config}
     d = observer_dir(variant, root)
-    obs, why = _saved_observer(d, want, hidden=settings["hidden"])
-    if obs is not None:
-        return obs, "loaded"
-    if build_mode():
-        raise RuntimeError(f"observer {variant!r} under {d}: {why}; in the book's workflow the training job "
-                           "makes it (a notebook never trains there)")
-    return train_observer(variant, root, progress=progress, **settings), "trained"
+    saved = _saved_observer(d)
+    return obtain(f"observer {variant!r} under {d}", want, _training_of(saved, network=True),
+                  lambda: (saved, "loaded"),
+                  lambda: (train_observer(variant, root, progress=progress, **settings), "trained"),
+                  maker="the training job")
 
 
 def train_observer(variant: str, root=None, progress: bool = False, name: str | None = None,
@@ -155,6 +173,7 @@ def train_observer(variant: str, root=None, progress: bool = False, name: str | 
     ``lambda_range``: train it for another z-filter (Λ's entries spread over this range, n_z kept), on the
     same trajectories filtered through it (:func:`kkl_fdi.data.refiltered`): the slower filter of the
     limit page (notebook 11, :func:`obtain_slow`)."""
+    from ..observer import KKLObserver
     from ..training import train
     system, design, _ = load_setup(root)
     train_ds, val_ds = load_dataset("train", root), load_dataset("val", root)
@@ -180,8 +199,9 @@ def slow_observer(root=None) -> KKLObserver | None:
     """The observer with a slower z-filter (``observers/geometry-slow``, :data:`kkl_fdi.benchmark.SLOW`) when
     one was trained, else None."""
     from ..benchmark import SLOW
+    from ..observer import KKLObserver
     d = observer_dir(SLOW, root)
-    return KKLObserver.load(d) if (d / "config.json").exists() else None
+    return KKLObserver.load(d) if is_observer_dir(d) else None
 
 
 def obtain_slow(root, lambda_range, epochs: int) -> KKLObserver:
@@ -189,7 +209,6 @@ def obtain_slow(root, lambda_range, epochs: int) -> KKLObserver:
     beside the fast one: trained like the fast geometry observer (its saved settings) but for ``epochs``
     epochs, on the training set filtered through the slower filter. Loaded when saved so, else trained now
     and saved, outside the workflow; inside it the training job ``train_main_geometry_slow`` makes it."""
-    from ..artifacts import build_mode
     from ..benchmark import SLOW
     from ..design import slow_design
     system, design, _ = load_setup(root)
@@ -197,13 +216,10 @@ def obtain_slow(root, lambda_range, epochs: int) -> KKLObserver:
     base = {k: v for k, v in load_observer("geometry", root).meta["training"].items() if k in TRAINING_KEYS}
     want = {**base, "epochs": int(epochs)}
     saved = slow_observer(root)
-    if (saved is not None and saved.design.lambda_range == lam
-            and all(saved.meta["training"].get(k) == v for k, v in want.items())):
-        return saved
-    if build_mode():
-        raise RuntimeError(f"slow observer under {observer_dir(SLOW, root)}: none trained for slow_lambda_range = "
-                           f"{list(lam)} and slow_epochs = {epochs}; in the book's workflow its training job makes it")
-    return train_observer("geometry", root, name=SLOW, lambda_range=lam, **want)
+    found = None if saved is None else {**saved.meta["training"], "lambda_range": saved.design.lambda_range}
+    return obtain(f"slow observer under {observer_dir(SLOW, root)}", {**want, "lambda_range": lam}, found,
+                  lambda: saved, lambda: train_observer("geometry", root, name=SLOW, lambda_range=lam, **want),
+                  maker="its training job train_main_geometry_slow")
 
 
 def benchmark_models(root=None) -> dict:
@@ -216,10 +232,13 @@ def benchmark_models(root=None) -> dict:
     if slow is not None:
         models[SLOW] = slow
     n_y = next(iter(models.values())).system.n_y
-    bank_dir = observer_dir("bank", root)
-    if (bank_dir / f"without_{n_y}" / "config.json").exists():
-        models["bank"] = load_bank(bank_dir, n_y)
+    if is_observer_dir(bank_observer_dir(n_y, root)):
+        models["bank"] = load_bank(bank_dir(root), n_y)
     return models
+
+
+#: The parameters of notebook 11 that decide the slower filter's observer (:func:`limit_models`, :func:`obtain_slow`).
+SLOW_KEYS = ("slow_lambda_range", "slow_epochs")
 
 
 def limit_models(root=None, slow_lambda_range=None, slow_epochs: int | None = None) -> dict:
@@ -249,22 +268,18 @@ BANK_KEYS = ("epochs", "max_samples", "batch_size", "lr", "lambda_pde", "pde_bat
 def obtain_bank(variant: str, sensors=None, root=None, **settings) -> dict:
     """{i: (KKLObserver, how)} for the bank's observers without sensor i: loaded when saved with exactly
     these settings and training set, else trained now (outside the workflow) and saved."""
-    from ..artifacts import build_mode
     system, design, _ = load_setup(root)
     sensors = list(range(1, system.n_y + 1)) if sensors is None else [int(s) for s in sensors]
     train_ds = load_dataset("train", root)
     want = {**{k: settings[k] for k in BANK_KEYS}, "variant": variant, "train_data": train_ds.config}
     out = {}
     for s in sensors:
-        d = observer_dir("bank", root) / f"without_{s}"
-        obs, why = _saved_observer(d, want)
-        if obs is not None:
-            out[s] = (obs, "loaded")
-            continue
-        if build_mode():
-            raise RuntimeError(f"bank observer without sensor {s} under {d}: {why}; in the book's workflow its "
-                               "training job makes it")
-        out[s] = (train_bank_observer(variant, s, root, **settings), "trained")
+        d = bank_observer_dir(s, root)
+        saved = _saved_observer(d)
+        out[s] = obtain(f"bank observer without sensor {s} under {d}", want, _training_of(saved),
+                        lambda saved=saved: (saved, "loaded"),
+                        lambda s=s: (train_bank_observer(variant, s, root, **settings), "trained"),
+                        maker="its training job")
     return out
 
 
@@ -276,7 +291,7 @@ def train_bank_observer(variant: str, sensor: int, root=None, **settings) -> KKL
     kw = {k: settings[k] for k in BANK_KEYS}
     obs, _info = train_bank(system, design, train_ds, val_ds, variant=variant, sensors=[sensor], **kw)[sensor]
     obs.meta["training"]["train_data"] = train_ds.config
-    obs.save(observer_dir("bank", root) / f"without_{sensor}")
+    obs.save(bank_observer_dir(sensor, root))
     return obs
 
 
@@ -290,6 +305,7 @@ DATA_KEYS = ("n_train", "n_val", "n_test", "seed_train", "seed_val", "seed_test"
 
 def setup_from_parameters(params: dict):
     """(system, design) of notebook 1's parameters (see :data:`SETUP_KEYS`)."""
+    from ..design import ObserverDesign
     from ..systems import from_parameters
     system = from_parameters(params["system_config"], params["form"], params["n_nodes"], params["measured"],
                              params["random_seed"])
@@ -300,18 +316,11 @@ def obtain_setup(system, design, root=None):
     """(path, how): ``setup.json`` for this system and design: kept when it already holds exactly them
     (``"kept"``), else written (``"saved"``; inside the book's workflow the setup job writes it, and a
     mismatch raises instead)."""
-    from ..artifacts import build_mode
-    p = artifacts_dir(root) / "setup.json"
+    p = setup_path(root)
     want = {"system": system.config, "design": design.config()}
-    if p.exists():
-        have = json.loads(p.read_text())
-        have.pop("hash", None)
-        if json.dumps(have, sort_keys=True) == json.dumps(want, sort_keys=True):
-            return p, "kept"
-    if build_mode():
-        raise RuntimeError(f"setup: {p} does not hold this system and design; in the book's workflow the setup "
-                           "job writes it")
-    return save_setup(system, design, root), "saved"
+    have = json.loads(p.read_text()) if p.exists() else None
+    return obtain(f"setup {p}", want, have, lambda: (p, "kept"), lambda: (save_setup(system, design, root), "saved"),
+                  maker="the setup job")
 
 
 def dataset_recipes(params: dict) -> dict:
@@ -346,7 +355,7 @@ def make_datasets(root=None, **params) -> float:
     seconds = time.perf_counter() - t0
     for name, ds in sets.items():
         ds.save(dataset_path(name, root))
-    atomic_write_json(artifacts_dir(root) / "data" / "generation.json", {"seconds": seconds})
+    atomic_write_json(generation_path(root), {"seconds": seconds})
     return seconds
 
 
@@ -355,28 +364,19 @@ def obtain_datasets(root=None, **params):
     were made by exactly these recipes (``"loaded"``), else simulated now and saved (``"made"``; inside
     the book's workflow the data job makes them, and a mismatch raises instead). ``seconds`` is the time
     their simulation took."""
-    from ..artifacts import build_mode
     system, design, _ = load_setup(root)
     recipes = dataset_recipes(params)
-    why = None
-    for name, kw in recipes.items():
-        p = dataset_path(name, root).with_suffix(".json")
-        if not p.exists():
-            why = f"{p} is missing"
-            break
-        have = json.loads(p.read_text())
-        want = _recipe_config(system, design, kw)
-        if json.dumps({k: have.get(k) for k in want}, sort_keys=True, default=float) != json.dumps(
-                want, sort_keys=True, default=float):
-            why = f"{p} was made by another recipe"
-            break
-    how = "loaded"
-    if why is not None:
-        if build_mode():
-            raise RuntimeError(f"datasets: {why}; in the book's workflow the data job makes them")
+    # each dataset's recipe against what its saved file records, as keys "<name>.<key>"
+    want = {f"{name}.{k}": v for name, kw in recipes.items() for k, v in _recipe_config(system, design, kw).items()}
+    saved = {name: dataset_files(name, root)[1] for name in recipes}
+    have = ({f"{name}.{k}": v for name, p in saved.items() for k, v in json.loads(p.read_text()).items()}
+            if all(p.exists() for p in saved.values()) else None)
+
+    def make():
         make_datasets(root, **params)
-        how = "made"
-    gen = artifacts_dir(root) / "data" / "generation.json"
+        return "made"
+    how = obtain(f"datasets under {data_dir(root)}", want, have, lambda: "loaded", make, maker="the data job")
+    gen = generation_path(root)
     seconds = json.loads(gen.read_text())["seconds"] if gen.exists() else float("nan")
     return {name: load_dataset(name, root) for name in recipes}, seconds, how
 
@@ -461,10 +461,10 @@ def load_cases(cases, root=None) -> dict:
     rerun's folder) raises ``ValueError`` naming its file, so a page never mixes results of two runs."""
     out = {}
     for c in cases:
-        p = require(artifacts_dir(root) / "fdi" / f"case_{c}.json", "fault case")
+        p = require(case_path(c, root), "fault case")
         meta = json.loads(p.read_text())
         for v, digest in (meta.get("observers") or {}).items():
-            now = KKLObserver.load(observer_dir(v, root)).weights_sha256
+            now = load_observer(v, root).weights_sha256
             if digest != now:
                 raise ValueError(f"{p}: computed with other {v!r} observer weights than the ones in "
                                  f"{observer_dir(v, root)}; rerun notebooks/06_fault_case.ipynb for case {c}")
