@@ -4,6 +4,7 @@ import pandas as pd
 import pytest
 
 from kkl_fdi import benchmark as bm
+from kkl_fdi.artifacts import MissingArtifactError
 from kkl_fdi.faults import KINDS
 from kkl_fdi.simulate import PAPER_DT
 from kkl_fdi.systems import kuramoto
@@ -23,7 +24,7 @@ def test_confusion_matrix_counts():
     assert M.loc["1", "1"] == 1 and M.loc["1", "none"] == 1
     assert M.loc["3", "1"] == 1 and M.loc["3", "3"] == 1 and M.loc["3", "none"] == 1
     assert M.to_numpy().sum() == 6
-    with pytest.raises(ValueError, match="isolated"):
+    with pytest.raises(ValueError, match="^isolated:"):
         bm.confusion_matrix([1], [4], n_y=3)
 
 
@@ -106,9 +107,9 @@ def test_ukf_rejects_bad_input():
     from kkl_fdi.ukf import ukf
     s = kuramoto()
     t = np.arange(5) * 0.01
-    with pytest.raises(ValueError, match="sigma_v"):
+    with pytest.raises(ValueError, match="^sigma_v:"):
         ukf(s, t, np.zeros((5, 5)), sigma_v=0.0)
-    with pytest.raises(ValueError, match="y:"):
+    with pytest.raises(ValueError, match="^y:"):
         ukf(s, t, np.zeros((5, 4)))
 
 
@@ -153,13 +154,13 @@ def test_the_ceiling_isolates_a_bias_on_each_sensor_it_is_given():
         before, after = g[(t >= 1.0) & (t < 4.0)].max(0), g[t >= 7.0].mean(0)
         assert int(np.argmax(after)) + 1 == k, (k, after)
         assert after[k - 1] > 5 * before.max(), (k, before, after)
-    with pytest.raises(ValueError, match="bias_rate"):
+    with pytest.raises(ValueError, match="^bias_rate:"):
         bias_bank(s, t, sim["y"][None], bias_rate=0.0)
-    with pytest.raises(ValueError, match="start"):
+    with pytest.raises(ValueError, match="^start:"):
         bias_bank(s, t, sim["y"][None], start=0)
-    with pytest.raises(ValueError, match="x0"):
+    with pytest.raises(ValueError, match="^x0:"):
         bias_bank(s, t, sim["y"][None], x0=np.zeros((2, s.n_x)))
-    with pytest.raises(ValueError, match="x0"):
+    with pytest.raises(ValueError, match="^x0:"):
         bm.sources({}, s, t, sim["y"][None], bm.BenchmarkSpec(), {"glr_bank"})
 
 
@@ -206,7 +207,7 @@ def test_against_ceiling_counts_a_miss_as_never():
             for m, d in (("kkl", 0.01), ("ceiling", 0.0)) for r in range(3)]
     assert not bm.against_ceiling(pd.DataFrame(rows), "kkl").loc[0, "within"]              # 0.01 > 2 × 0
     assert bm.against_ceiling(pd.DataFrame(rows), "kkl", resolution=0.0075).loc[0, "within"]  # ≤ 2 samples
-    with pytest.raises(ValueError, match="kkl"):
+    with pytest.raises(ValueError, match="^kkl:"):
         bm.against_ceiling(pd.DataFrame(rows), "nope")
 
 
@@ -281,7 +282,7 @@ def test_the_manifold_residual_is_z_minus_t_of_tstar_projected(small_observer):
     want = (est.z - obs.t_map(obs.tstar(est.z))) @ d.T
     np.testing.assert_allclose(est.off_manifold, want, rtol=1e-6, atol=1e-9)
     assert est.off_manifold.shape == (3, 600, obs.system.n_y)
-    with pytest.raises(ValueError, match="directions"):
+    with pytest.raises(ValueError, match="^directions:"):
         obs.estimate(t, y, directions=np.ones((2, obs.design.n_z + 1)))
 
 
@@ -333,12 +334,15 @@ def test_rossler_runs_through_training_and_the_benchmark():
     assert make_system(s.config).config == s.config and not s.phase_symmetric
     d = ObserverDesign(s.n_x, s.n_y)
     ds = generate(s, d, 8, seed=1, t_end=15.0, n_samples=2000)
-    with pytest.raises(ValueError, match="variant"):
+    with pytest.raises(ValueError, match="^variant:"):
         train(s, d, ds, variant="geometry", epochs=1)
     T, Ts, _, _ = train(s, d, ds, variant="paper", epochs=4, hidden=64, layers=2, batch_size=512, progress=False)
     obs = KKLObserver(s, d, "paper", T, Ts, {"dt": ds.dt})
     err = estimation_errors(obs, ds)
-    assert np.isfinite(err["rmse"]) and err["rmse"] > 0
+    # the unmeasured state is estimated better than by its mean, and typically to a fifth of its spread
+    # (measured here: RMSE 1.08 and median 0.08 against a spread of 1.25)
+    spread = ds.x[:, ds.t >= ds.config["burn_in"]][..., [j for j in range(s.n_x) if j not in s.measured]].std()
+    assert err["rmse"] < spread and err["median"] < 0.2 * spread, (err, spread)
     spec = bm.BenchmarkSpec(kinds=["bias"], magnitudes={"bias": [2.0]}, n_seeds=2, n_fault_free=2, n_calib=4,
                             t_end=10.0, onset_range=(4.0, 5.0), window=5.0, multipliers=[1.0],
                             methods=["paper", "ukf"])
@@ -361,12 +365,12 @@ def test_rossler_runs_through_training_and_the_benchmark():
         bm.load_results(d, "x", other)
     os.environ["KKL_FDI_BUILD"] = "1"
     try:
-        with pytest.raises(RuntimeError, match="benchmark jobs make it"):
+        with pytest.raises(MissingArtifactError, match=r"^benchmark 'x': made with other settings: n_seeds "):
             bm.obtain_results(s, {"paper": obs}, other, ds.dt, d, "x")
     finally:
         del os.environ["KKL_FDI_BUILD"]
     assert bm.obtain_results(s, {"paper": obs}, spec, ds.dt, d, "x")[1] == "loaded"
-    with pytest.raises(ValueError, match="methods"):
+    with pytest.raises(ValueError, match="^methods:"):
         bm.run_benchmark(s, {"paper": obs}, bm.BenchmarkSpec(methods=["geometry"]), ds.dt)
 
 

@@ -2,11 +2,10 @@
 ideal CUSUM delay that each residual allows for each fault of the benchmark.
 
 For a fault ζ on sensor i, the *signature* of a residual generator is the response of its signed
-residual vector e = y − ŷ (the KKL observers of book eq-observer, the paper's observer) or ν = y − ŷ⁻
-(the UKF's innovation) to that fault on a noise-free record, minus the response on the same record
-without it:
-Υ(t) = e(y + ζ) − e(y). Its value on sensor i long after a unit step is the steady-state gain g_i,
-the share of a bias that stays in the residual; its peak is the share that shows for a moment.
+residual to that fault on a noise-free twin of a benchmark record, Υ(t) = e(y + ζ) − e(y)
+(:mod:`kkl_fdi.benchmark.signatures`, where the benchmark's signature-matched statistic takes it from). Its
+value on sensor i long after a unit step is the steady-state gain g_i, the share of a bias that stays in the
+residual; its peak is the share that shows for a moment.
 
 The fault-free residual is coloured, so its *effective* noise is its long-run standard deviation
 σ_eff (batch means over one-second batches, from the onset time on; the per-sample standard deviation
@@ -29,7 +28,11 @@ import time
 
 import numpy as np
 
-from .benchmark.rules import SLOW
+from .artifacts import config_differences, sha256_file
+from .artifacts import obtain as obtain_artifact
+from .benchmark import SLOW
+from .benchmark.signatures import step_gain_matrix, twin_records, unit_signatures  # noqa: F401  (notebook 11)
+from .layout import limit_dir, limit_paths
 
 #: The residual generators of the study (signed residuals): KKL observers by variant (and the geometry-aware
 #: one with a slower z-filter, :data:`kkl_fdi.benchmark.SLOW`), and the UKF.
@@ -48,16 +51,6 @@ def signed_residuals(models: dict, system, t, y, sigma: float, which) -> dict:
     return out
 
 
-def twin_records(system, n: int, t, seed: int = 0) -> np.ndarray:
-    """Noise-free outputs (n, T, n_y) from the first ``n`` initial conditions of the benchmark's
-    evaluation set (its Latin hypercube, stream 2): the noise-free twins of its records."""
-    from .benchmark import record_seed_base
-    from .data import lhs
-    from .simulate import rk4
-    x0 = lhs(int(n), system.box, system.n_x, record_seed_base(seed, 2))
-    return system.h(rk4(system, x0, t))
-
-
 def long_run_sd(e: np.ndarray, batch: int) -> np.ndarray:
     """Long-run standard deviation per sensor of residuals e (B, T, n_y) by batch means: the batch means
     of ``batch`` samples have variance σ_eff²/batch when the batches are long against the correlation."""
@@ -65,26 +58,6 @@ def long_run_sd(e: np.ndarray, batch: int) -> np.ndarray:
     m = (T // batch) * batch
     means = e[:, :m].reshape(B, -1, batch, n).mean(axis=2).reshape(-1, n)
     return np.sqrt(batch * means.var(axis=0, ddof=1))
-
-
-def unit_signatures(res_fn, y: np.ndarray, t, onset: float, n_y: int) -> dict:
-    """Mean response (T, n_y) of the signed residuals to a unit step and a unit ramp (1 per second) on
-    each sensor i, from noise-free twins ``y`` (B, T, n_y); ``res_fn(y)`` gives {name: residuals}.
-    Returns {kind: {name: (n_y, T, n_y)}} (faulty sensor, time, residual of sensor)."""
-    B = y.shape[0]
-    shapes = {"step": (t >= onset - 1e-12).astype(float), "ramp": np.clip(t - onset, 0.0, None)}
-    batch = []
-    for kind in shapes:
-        for i in range(n_y):
-            yf = y.copy()
-            yf[..., i] += shapes[kind]
-            batch.append(yf)
-    base, r = res_fn(y), res_fn(np.concatenate(batch))
-    out = {}
-    for a, kind in enumerate(shapes):
-        out[kind] = {k: np.stack([(r[k][(a * n_y + i) * B:(a * n_y + i + 1) * B] - base[k]).mean(axis=0)
-                                  for i in range(n_y)]) for k in base}
-    return out
 
 
 def gains(sig_step: np.ndarray, t, onset: float, settle: float = 2.0) -> dict:
@@ -144,20 +117,6 @@ def information_delay(mu: np.ndarray, sd: np.ndarray, t, onset: float, arl0: flo
     info = np.cumsum(np.where(after[:, None], mu ** 2 / (2 * sd ** 2), 0.0).sum(axis=1))
     hit = np.flatnonzero(info >= math.log(arl0))
     return float(t[hit[0]] - onset) if hit.size else None
-
-
-def step_gain_matrix(obs, dt: float, n_twins: int = 4, onset: float = 3.0, t_end: float = 8.0,
-                     settle: float = 2.0, seed: int = 0) -> np.ndarray:
-    """G (n_y, n_y): G[i, j] is the steady-state response of the KKL residual e_j = y_j − ŷ_j to a unit step
-    bias on sensor i (the mean of its step signature Υ over the last ``settle`` s, :func:`unit_signatures`),
-    from ``n_twins`` noise-free twins of the benchmark's records. Row i is the direction in which a bias
-    on sensor i moves the residual vector long after its onset: the signature that
-    :func:`kkl_fdi.benchmark.rules.sources` matches (``sm_<variant>``)."""
-    n = int(round(t_end / dt)) + 1
-    t = dt * np.arange(n)
-    y = twin_records(obs.system, n_twins, t, seed)
-    sig = unit_signatures(lambda yy: {"e": yy - obs.estimate(t, yy).y_hat}, y, t, onset, obs.system.n_y)
-    return sig["step"]["e"][:, t >= t[-1] - settle, :].mean(axis=1)
 
 
 def study(models: dict, system, dt: float, sigma: float = 0.02, n_twins: int = 8, n_noise: int = 40,
@@ -227,47 +186,70 @@ def study(models: dict, system, dt: float, sigma: float = 0.02, n_twins: int = 8
 
 
 # ----------------------------------------------------------------------------------- artefacts
+#: The settings of :func:`study` that decide a saved study (parameters of notebook 11 of the same names).
+SETTINGS = ("sigma", "n_twins", "n_noise", "t_end", "onset", "fa_per_run", "run_s", "seed")
+
+
 def settings(**kw) -> dict:
     """The study's settings as saved (what :func:`obtain` compares)."""
-    keys = ("sigma", "n_twins", "n_noise", "t_end", "onset", "fa_per_run", "run_s", "seed")
-    return {k: kw[k] for k in keys}
+    return {k: kw[k] for k in SETTINGS}
 
 
 def save(res: dict, root, cfg: dict, observers: dict) -> None:
     """``limit/limit.npz`` (signatures), then ``limit/limit.json`` (the rest, settings, observer hashes)."""
     import hashlib
     import io
-    from pathlib import Path
 
     from .artifacts import atomic_write_bytes, atomic_write_json
-    d = Path(root) / "limit"
+    npz, js = limit_paths(root)
     buf = io.BytesIO()
     arrays = {f"{kind}__{k}": v.astype(np.float32) for kind, dd in res["signatures"].items() for k, v in dd.items()}
     np.savez_compressed(buf, t=res["t"], **arrays)
     blob = buf.getvalue()
-    atomic_write_bytes(d / "limit.npz", blob)
+    atomic_write_bytes(npz, blob)
     meta = {k: res[k] for k in ("onset", "arl0", "ideal", "which", "dt", "sigma", "n_twins", "seconds")}
     meta["gains"] = {k: {a: np.asarray(v).tolist() for a, v in g.items()} for k, g in res["gains"].items()}
     meta["noise"] = {k: {a: np.asarray(v).tolist() for a, v in g.items()} for k, g in res["noise"].items()}
-    atomic_write_json(d / "limit.json", {**meta, "settings": cfg, "observers": observers,
+    atomic_write_json(js, {**meta, "settings": cfg, "observers": observers,
                                          "npz_sha256": hashlib.sha256(blob).hexdigest()})
 
 
-def load(root, cfg: dict | None = None, observers: dict | None = None) -> dict:
-    import json
-    from pathlib import Path
+def _made_with(cfg: dict | None, observers: dict | None) -> dict:
+    """What a saved study is compared on: its settings and its observers' weights, the set of observers
+    included (a list of (name, hash) pairs, so an observer more or less differs); None: not compared."""
+    out = {"settings": cfg, "observers": None if observers is None else sorted(observers.items())}
+    return {k: v for k, v in out.items() if v is not None}
 
-    from .artifacts import require, sha256_file
-    d = Path(root) / "limit"
-    meta = json.loads(require(d / "limit.json", "limit study").read_text())
-    if sha256_file(require(d / "limit.npz", "limit study")) != meta["npz_sha256"]:
+
+def _saved_with(root) -> dict | None:
+    """:func:`_made_with` of the study saved under ``root``; None when there is none, or its ``limit.npz`` is
+    not the file its ``limit.json`` was saved with."""
+    import json
+    npz, js = limit_paths(root)
+    if not (npz.exists() and js.exists()):
+        return None
+    meta = json.loads(js.read_text())
+    if sha256_file(npz) != meta.get("npz_sha256"):
+        return None
+    return _made_with(meta["settings"], meta["observers"])
+
+
+def load(root, cfg: dict | None = None, observers: dict | None = None) -> dict:
+    """The study saved under ``root``; refused (ValueError) when it was made with other settings ``cfg`` or
+    other ``observers`` (:func:`observer_hashes`), or its files do not belong together."""
+    import json
+
+    from .artifacts import require
+    npz, js = limit_paths(root)
+    d = limit_dir(root)
+    meta = json.loads(require(js, "limit study").read_text())
+    if sha256_file(require(npz, "limit study")) != meta["npz_sha256"]:
         raise ValueError(f"limit study {d}: limit.npz is not the file limit.json was saved with")
-    if cfg is not None and meta["settings"] != cfg:
-        raise ValueError(f"limit study {d}: made with other settings")
-    if observers is not None and meta["observers"] != observers:
-        raise ValueError(f"limit study {d}: made with other observers")
+    bad = config_differences(_made_with(cfg, observers), _made_with(meta["settings"], meta["observers"]))
+    if bad:
+        raise ValueError(f"limit study {d}: made with other settings: " + "; ".join(bad))
     sig: dict = {}
-    with np.load(d / "limit.npz") as z:
+    with np.load(npz) as z:
         t = z["t"]
         for key in z.files:
             if "__" in key:
@@ -281,13 +263,12 @@ def observer_hashes(models: dict) -> dict:
 
 
 def obtain(root, models: dict, system, dt: float, **kw) -> dict:
-    """The saved study for these settings and observers, or (outside the book's workflow) a new one."""
-    from .artifacts import build_mode
+    """The saved study for these settings and observers, or (outside the book's workflow) a new one
+    (:func:`kkl_fdi.artifacts.obtain`)."""
     cfg, obs = settings(**kw), observer_hashes(models)
-    try:
+
+    def compute():
+        save(study(models, system, dt, **kw), root, cfg, obs)
         return load(root, cfg, obs)
-    except (FileNotFoundError, ValueError) as e:
-        if build_mode():
-            raise RuntimeError(f"limit study: {e}; in the book's workflow the limit_main job makes it") from None
-    save(study(models, system, dt, **kw), root, cfg, obs)
-    return load(root, cfg, obs)
+    return obtain_artifact(f"limit study under {limit_dir(root)}", _made_with(cfg, obs), lambda: _saved_with(root),
+                           lambda: load(root, cfg, obs), compute, maker="the limit_main job")

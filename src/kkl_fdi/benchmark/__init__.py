@@ -1,8 +1,10 @@
 """A quantitative FDI benchmark: every method sees exactly the same records, is calibrated the same
 way and is scored by the same metrics.
 
-* :mod:`~kkl_fdi.benchmark.grid` — the records: the scenario grid, seeds, chunks, the simulation
-  of a set of records, the scenario classes;
+* :mod:`~kkl_fdi.benchmark.grid` — the records: the scenario grid, chunks, the simulation of a set of
+  records, the scenario classes (their seeds: :mod:`~kkl_fdi.benchmark.seeds`);
+* :mod:`~kkl_fdi.benchmark.signatures` — the residuals' answer to a unit fault on the records' noise-free
+  twins, and the step gain matrix that the signature-matched statistic projects on;
 * :mod:`~kkl_fdi.benchmark.rules` — residual sources (KKL observers, the UKF, the bank, the ceiling) and decision
   rules (threshold, CUSUM), their calibration, and the decisions of one method on a set of records;
 * :mod:`~kkl_fdi.benchmark.runs` — running it: calibration, chunks, gathering, saved results;
@@ -18,14 +20,13 @@ from .grid import (  # noqa: F401
     DEFAULT_MAGNITUDES,
     FIELD,
     FIELD_KINDS,
-    SEED_OFFSET,
+    PARAMETERS,
     SMOOTH,
     BenchmarkSpec,
     calibration_rows,
     chunk_rows,
     fault_class,
     fault_of,
-    record_seed_base,
     scenarios,
     simulate_records,
     smallest_magnitudes,
@@ -76,3 +77,5 @@ from .runs import (  # noqa: F401
     save_part,
     save_results,
 )
+from .seeds import SEED_OFFSET, record_seed_base  # noqa: F401
+from .signatures import step_gain_matrix, twin_records, unit_signatures  # noqa: F401

@@ -8,7 +8,7 @@ field's kinds) are defined here too.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import pandas as pd
@@ -17,6 +17,7 @@ from ..data import lhs
 from ..faults import KINDS, PAPER_KINDS, Fault
 from ..scenario import simulate_batch
 from .rules import METHODS, ON_REQUEST, available_methods
+from .seeds import SEED_OFFSET, record_seed_base
 
 DEFAULT_MAGNITUDES = {"failure": [1.0], "bias": [0.1, 0.5, 1.0], "sigmoid": [0.1, 0.5, 1.0],
                       "noise": [0.1, 0.5, 1.0], "sinusoid": [0.5, 1.0, 5.0],
@@ -25,15 +26,17 @@ DEFAULT_MAGNITUDES = {"failure": [1.0], "bias": [0.1, 0.5, 1.0], "sigmoid": [0.1
                       # gain factor 1.2; an intermittent offset the size of the middle bias
                       "stuck": [1.0], "drift": [0.01, 0.05], "gain": [0.2], "intermittent": [0.5]}
 
-
-#: Seeds of the benchmark's initial conditions and noise are offset by this, away from the datasets
-#: (1, 2, 3), the notebooks' noise seeds and the Fig. 2 cases (10 000 + seed).
-SEED_OFFSET = 50_000
+#: The fields of :class:`BenchmarkSpec` that are no parameter of notebook 9: the shapes of the smooth,
+#: growing and intermittent faults, which the benchmark fixes.
+FAULT_SHAPE = ("sigmoid_rate", "ramp_rate", "frequency", "intermittent_frequency")
+#: The fields that a parameter set to None leaves at their default (the scalar ones take None as it is).
+_NONE_KEEPS_DEFAULT = ("kinds", "magnitudes", "multipliers", "onset_range", "methods")
 
 
 @dataclass
 class BenchmarkSpec:
-    """The scenario grid and the evaluation settings (every field is a papermill parameter)."""
+    """The scenario grid and the evaluation settings (every field but :data:`FAULT_SHAPE` is a parameter of
+    notebook 9, :data:`PARAMETERS`)."""
 
     kinds: list = field(default_factory=lambda: list(KINDS))
     magnitudes: dict = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_MAGNITUDES.items()})
@@ -112,10 +115,10 @@ class BenchmarkSpec:
 
     @classmethod
     def from_parameters(cls, params: dict, models: dict | None = None) -> BenchmarkSpec:
-        """The spec of notebook 9's parameters (``None`` keeps a field's default; ``methods=None``
-        takes every method that ``models`` can run, see :func:`available_methods`)."""
-        kw = {k: params[k] for k in ("sigma", "n_seeds", "n_fault_free", "n_calib", "t_end", "window",
-                                      "t_start", "cusum_drift", "seed", "chunk", "sensors") if k in params}
+        """The spec of notebook 9's parameters (:data:`PARAMETERS`; others are ignored). ``None`` keeps the
+        default of ``kinds``, ``magnitudes``, ``multipliers`` and ``onset_range``; ``methods=None`` (or empty)
+        takes every method that ``models`` can run, see :func:`available_methods`."""
+        kw = {k: params[k] for k in PARAMETERS if k in params and k not in _NONE_KEEPS_DEFAULT}
         if params.get("onset_range") is not None:
             kw["onset_range"] = tuple(float(v) for v in params["onset_range"])
         for k in ("kinds", "magnitudes", "multipliers"):
@@ -131,6 +134,11 @@ class BenchmarkSpec:
         """Evaluation records of the grid (faulty and fault-free), calibration records excluded."""
         n_s = len(self.sensors) if self.sensors else n_y
         return n_s * self.n_seeds * sum(len(self.magnitudes[k]) for k in self.kinds) + self.n_fault_free
+
+
+#: Notebook 9's parameters that make a :class:`BenchmarkSpec` (:meth:`~BenchmarkSpec.from_parameters`): its
+#: fields but :data:`FAULT_SHAPE`.
+PARAMETERS = tuple(f.name for f in fields(BenchmarkSpec) if f.name not in FAULT_SHAPE)
 
 
 def scenarios(spec: BenchmarkSpec, n_y: int) -> pd.DataFrame:
@@ -166,12 +174,6 @@ def fault_of(row, spec: BenchmarkSpec, seed: int) -> list:
     elif row["kind"] == "intermittent":
         kw["frequency"] = spec.intermittent_frequency
     return [Fault(**kw)]
-
-
-def record_seed_base(seed: int, stream: int) -> int:
-    """The seed base of a record set: the Latin hypercube of its initial conditions, and with the record's
-    index, its noise (stream 1: calibration, 2: evaluation)."""
-    return SEED_OFFSET + 1000 * int(stream) + 97 * int(seed)
 
 
 def simulate_records(system, spec: BenchmarkSpec, rows: pd.DataFrame, dt: float, stream: int,

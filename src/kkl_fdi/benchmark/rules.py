@@ -8,7 +8,7 @@
   slower z-filter);
 * ``sm_<variant>`` — the signature-matched statistic |G_iᵀ e| / ‖G_i‖ of the signed residual vector
   e = y − ŷ, with G_i the steady-state response of e to a unit bias on sensor i
-  (:func:`kkl_fdi.limit.step_gain_matrix`): the matched filter of "a bias on sensor i" in white noise
+  (:func:`kkl_fdi.benchmark.signatures.step_gain_matrix`): the matched filter of "a bias on sensor i" in white noise
   of equal variance on every sensor, one statistic per hypothesis, so that one CUSUM detects and the
   largest isolates (the GLR of Willsky & Jones 1976 with the signature's steady state);
 * ``m_<variant>`` — the manifold-consistency residual |d̂_iᵀ (z − T_θ(T*_η(z)))|, the part of the filter
@@ -120,7 +120,7 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
         out[f"r_{v}"] = r.astype(np.float32)
         out[f"dr_{v}"] = differentiated(r, dt).astype(np.float32)
         if f"sm_{v}" in needed:
-            from ..limit import step_gain_matrix
+            from .signatures import step_gain_matrix
             G = step_gain_matrix(obs, dt)
             out[f"sm_{v}"] = np.abs(e @ (G / np.linalg.norm(G, axis=1, keepdims=True)).T).astype(np.float32)
         if d is not None:

@@ -3,11 +3,15 @@ chunks into one result, and the result's artefacts (saved and loaded atomically,
 spec that made them)."""
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ..artifacts import atomic_write_bytes, atomic_write_json, config_differences, obtain, require
+from ..layout import benchmark_results, part_files
 from ..utils import default_device
 from .grid import BenchmarkSpec, calibration_rows, chunk_rows, scenarios, simulate_records, spec_from_dict
 from .rules import _model_of, calibrate, check_models, evaluate_method, sources, statistic
@@ -135,17 +139,12 @@ def _cal_from_json(cal: dict) -> dict:
 
 
 def save_calibration(part: dict, path, spec: BenchmarkSpec) -> None:
-    from ..artifacts import atomic_write_json
     atomic_write_json(path, {"spec": spec.to_dict(), "calibration": _cal_to_json(part["calibration"]),
                              "timing": part["timing"], "dt": part["dt"]})
 
 
 def load_calibration(path, spec: BenchmarkSpec | None = None) -> dict:
     """The saved calibration; refused when ``spec`` differs from the one it was made for."""
-    import json
-    from pathlib import Path
-
-    from ..artifacts import require
     d = json.loads(require(Path(path), "benchmark calibration").read_text())
     _check_spec(d["spec"], spec, path)
     return {"calibration": _cal_from_json(d["calibration"]), "timing": d["timing"], "dt": d["dt"],
@@ -155,60 +154,51 @@ def load_calibration(path, spec: BenchmarkSpec | None = None) -> dict:
 def _check_spec(saved: dict, spec, path) -> None:
     if spec is None:
         return
-    from ..artifacts import diff_keys
-    bad = diff_keys(spec.to_dict(), saved)
+    bad = config_differences(spec.to_dict(), saved)
     if bad:
         raise ValueError(f"{path}: made for another benchmark specification: " + "; ".join(bad))
 
 
 def save_part(part: dict, stem, spec: BenchmarkSpec) -> None:
-    """One chunk's decisions (``<stem>.csv.gz``) and timing (``<stem>.json``), each written atomically."""
-    from pathlib import Path
+    """One chunk's decisions (``<stem>.csv.gz``) and timing (``<stem>.json``, :func:`kkl_fdi.layout.part_files`),
+    each written atomically."""
+    csv, js = part_files(stem)
+    atomic_write_bytes(csv, _csv_gz(part["decisions"]))
+    atomic_write_json(js, {"spec": spec.to_dict(), "timing": part["timing"]})
 
-    from ..artifacts import atomic_write_bytes, atomic_write_json
-    stem = Path(stem)
+
+def _csv_gz(df: pd.DataFrame) -> bytes:
+    """A table as gzip-compressed CSV, the same bytes on every run (no time stamp in the gzip header)."""
     import io
     buf = io.BytesIO()
-    part["decisions"].to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
-    atomic_write_bytes(stem.with_name(stem.name + ".csv.gz"), buf.getvalue())
-    atomic_write_json(stem.with_name(stem.name + ".json"), {"spec": spec.to_dict(), "timing": part["timing"]})
+    df.to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
+    return buf.getvalue()
 
 
 def load_part(stem, spec: BenchmarkSpec | None = None) -> dict:
-    import json
-    from pathlib import Path
-    stem = Path(stem)
-    meta = json.loads(stem.with_name(stem.name + ".json").read_text())
-    _check_spec(meta["spec"], spec, stem)
-    return {"decisions": pd.read_csv(stem.with_name(stem.name + ".csv.gz")), "timing": meta["timing"]}
+    csv, js = part_files(stem)
+    meta = json.loads(js.read_text())
+    _check_spec(meta["spec"], spec, Path(stem))
+    return {"decisions": pd.read_csv(csv), "timing": meta["timing"]}
 
 
 def save_results(res: dict, directory, label: str) -> dict:
-    """Write the decisions (CSV, gzip) and a JSON summary atomically under ``directory``."""
-    import io
-    from pathlib import Path
-
-    from ..artifacts import atomic_write_bytes, atomic_write_json
-    directory = Path(directory)
-    buf = io.BytesIO()
-    res["decisions"].to_csv(buf, index=False, compression={"method": "gzip", "mtime": 0})
-    atomic_write_bytes(directory / f"{label}_decisions.csv.gz", buf.getvalue())
+    """Write the decisions (CSV, gzip) and a JSON summary atomically under ``directory`` (a benchmark folder,
+    :func:`kkl_fdi.layout.benchmark_results`)."""
+    summary, decisions = benchmark_results(label, folder=directory)
+    atomic_write_bytes(decisions, _csv_gz(res["decisions"]))
     meta = {"label": label, "timing": res["timing"], "calibration": _cal_to_json(res["calibration"]),
             "monitored_s": res["monitored_s"], "dt": res["dt"], "t_end": res["t_end"], "spec": res.get("spec")}
-    atomic_write_json(directory / f"{label}.json", meta)
+    atomic_write_json(summary, meta)
     return meta
 
 
 def load_results(directory, label: str, spec: BenchmarkSpec | None = None) -> dict:
     """The saved result of :func:`save_results` (refused when ``spec`` differs from the saved one)."""
-    import json
-    from pathlib import Path
-
-    from ..artifacts import require
-    directory = Path(directory)
-    meta = json.loads(require(directory / f"{label}.json", "benchmark").read_text())
-    _check_spec(meta.get("spec") or {}, spec, directory / f"{label}.json")
-    dec = pd.read_csv(require(directory / f"{label}_decisions.csv.gz", "benchmark"))
+    summary, decisions = benchmark_results(label, folder=directory)
+    meta = json.loads(require(summary, "benchmark").read_text())
+    _check_spec(meta.get("spec") or {}, spec, summary)
+    dec = pd.read_csv(require(decisions, "benchmark"))
     sp = spec_from_dict(meta["spec"])
     return {"decisions": dec, "calibration": _cal_from_json(meta["calibration"]), "timing": meta["timing"],
             "monitored_s": meta["monitored_s"], "dt": meta["dt"], "t_end": meta["t_end"], "spec": meta["spec"],
@@ -221,14 +211,18 @@ def obtain_results(system, models: dict, spec: BenchmarkSpec, dt: float, directo
                    progress: bool = False):
     """(result, how): the saved result of ``label`` under ``directory`` when it was made for exactly
     ``spec`` (``how = "loaded"``), else the benchmark run now and saved (``"ran"``). Inside the book's
-    workflow the benchmark's own jobs make it, and a missing or mismatched result raises instead."""
-    from ..artifacts import build_mode
-    try:
-        return load_results(directory, label, spec), "loaded"
-    except (FileNotFoundError, ValueError) as e:
-        if build_mode():
-            raise RuntimeError(f"benchmark {label!r}: {e}; in the book's workflow the benchmark jobs make it "
-                               "(a notebook never runs the benchmark there)") from None
-    res = run_benchmark(system, models, spec, dt, progress=progress)
-    save_results(res, directory, label)
-    return res, "ran"
+    workflow the benchmark's own jobs make it, and a missing or mismatched result raises instead
+    (:func:`kkl_fdi.artifacts.obtain`)."""
+    summary, decisions = benchmark_results(label, folder=directory)
+
+    def saved_spec():
+        if not (summary.exists() and decisions.exists()):
+            return None
+        return json.loads(summary.read_text()).get("spec") or {}
+
+    def run():
+        res = run_benchmark(system, models, spec, dt, progress=progress)
+        save_results(res, directory, label)
+        return res, "ran"
+    return obtain(f"benchmark {label!r}", spec.to_dict(), saved_spec, lambda: (load_results(directory, label, spec),
+                  "loaded"), run, maker=f"the job that gathers its chunks (bench_<chain>_{label}_gather)")
