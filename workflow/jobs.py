@@ -16,10 +16,17 @@ change touches.
 
 Errors in the run files (an unknown notebook or parameter, a duplicate page name, a missing title)
 raise :class:`RunFileError` naming the file and the entry, before any job starts.
+
+Nothing is restated here: a job's parameters are the keys of the library's dataclasses and of the book's
+recipes (:func:`keys`), its files come from :mod:`kkl_fdi.layout` (given the chain's artefact folder relative
+to the repository), and the package modules a script job imports are read from its function in
+``workflow/scripts/run_job.py`` (:func:`script_imports`). This module imports no package at its top, so the
+job runner can fix the thread count before numpy loads.
 """
 from __future__ import annotations
 
 import ast
+import functools
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -35,7 +42,6 @@ ART = f"{BUILD}/artifacts"            # the main chain's artefacts (kkl_fdi.arti
 EXECUTED = f"{BUILD}/executed/notebooks"
 TIMINGS = f"{BUILD}/logs/jobs"         # one JSON per job: start, end, wall and CPU seconds
 RUNNER = "workflow/scripts/run_job.py"
-DATASETS = ("train", "val", "test", "test_noisy")
 #: The notebooks of one chain, in order. 06 and 09 are templates: the main chain runs them once per
 #: entry of fig2_cases.yml and benchmark_runs.yml; a further system lists them with their parameters.
 CHAIN = ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "06_fault_case", "08_bank",
@@ -221,8 +227,9 @@ def job_table(profile=None) -> dict:
             add(job, w)
     perf = Job(name="90_performance", kind="notebook", chain="main", artifacts=ART, notebook="90_performance",
                params=_merge(prof, "90_performance", {}), title=None, threads=2)  # runs last, alone: 2 cores
-    perf.reads = (observer_files(ART, "geometry") + observer_files(ART, "paper") + [default_file(ART)]
-                  + [f"{ART}/benchmark/{benches[0]['parameters']['label']}.json"]
+    from kkl_fdi import layout as L
+    perf.reads = (observer_files(ART, "geometry") + observer_files(ART, "paper") + [str(L.default_path(Path(ART)))]
+                  + bench_results(ART, benches[0]["parameters"]["label"])[1:]
                   + sorted(j.timing for j in jobs.values()))
     add(perf, "90_performance")
     return jobs
@@ -243,7 +250,11 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
                extra_models=()):
     """The jobs of one chain of notebooks with artefact folder ``A``; yields (job, where). ``extra_models``:
     files of further observers (the slower filter's) that a benchmark run with the default methods reads."""
+    from kkl_fdi import layout as L
+    from kkl_fdi.book.pipeline import DATASETS
     from kkl_fdi.design import variants_for
+    K = keys()
+    R = Path(A)
     where0 = "main chain" if chain == "main" else f"systems.yml ({chain})"
     page = (lambda stem: stem) if chain == "main" else (lambda stem: f"sys_{chain}_{stem}")
     tag = "main" if chain == "main" else chain
@@ -263,30 +274,30 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
                    params=_merge(prof, stem, params), title=title, chain_title=chain_title,
                    kind_cells=kind, reads=reads, writes=writes)
 
-    data = [f"{A}/data/{n}.{ext}" for n in DATASETS for ext in ("npz", "json")] + [f"{A}/data/generation.json"]
-    train_val = [f"{A}/data/{n}.{ext}" for n in ("train", "val") for ext in ("npz", "json")]
-    tests = [f"{A}/data/{n}.{ext}" for n in ("test", "test_noisy") for ext in ("npz", "json")]
-    setup = [f"{A}/setup.json"]
+    data = datasets(A, DATASETS) + [str(L.generation_path(R))]
+    train_val = datasets(A, ("train", "val"))
+    tests = datasets(A, ("test", "test_noisy"))
+    setup = [str(L.setup_path(R))]
     obs = [f for v in variants for f in observer_files(A, v)]
-    det = [f"{A}/observers/{v}/thresholds_detection.json" for v in variants]
-    iso = [f"{A}/observers/{v}/thresholds_isolation.json" for v in variants]
-    default = [default_file(A)]
+    det = [thresholds_file(A, v, "detection") for v in variants]
+    iso = [thresholds_file(A, v, "isolation") for v in variants]
+    default = [str(L.default_path(R))]
 
     m01 = {**notebook_parameters("01_model"), **_merge(prof, "01_model", p01)}
     yield Job(name=f"setup_{tag}", kind="setup", chain=chain, artifacts=A,
-              params={k: m01[k] for k in SETUP_KEYS}, writes=setup), where0
+              params={k: m01[k] for k in K["setup"]}, writes=setup), where0
     p, t = entry("01_model")
     yield nb("01_model", page("01_model"), p, t, setup, []), where0
     p02, t02 = entry("02_data")
     m02 = {**notebook_parameters("02_data"), **_merge(prof, "02_data", p02)}
-    yield Job(name=f"data_{tag}", kind="data", chain=chain, artifacts=A, params={k: m02[k] for k in DATA_KEYS},
+    yield Job(name=f"data_{tag}", kind="data", chain=chain, artifacts=A, params={k: m02[k] for k in K["data"]},
               reads=setup, writes=data), where0
     yield nb("02_data", page("02_data"), p02, t02, setup + data, []), where0
     p03, t03 = entry("03_observer")
     m03 = {**notebook_parameters("03_observer"), **_merge(prof, "03_observer", p03)}
     for v in (m03["variants"] or variants):
         yield Job(name=f"train_{tag}_{v}", kind="train", chain=chain, artifacts=A,
-                  params={"variant": v, **{k: m03[k] for k in TRAIN_KEYS}},
+                  params={"variant": v, **{k: m03[k] for k in K["train"]}},
                   reads=setup + train_val, writes=observer_files(A, v)), where0
     yield nb("03_observer", page("03_observer"), p03, t03, setup + data + obs, default), where0
     p, t = entry("04_bounds")
@@ -298,7 +309,7 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         params = _check_params(f"{where}: {name}", "06_fault_case", params)
         merged = {**notebook_parameters("06_fault_case"), **_merge(prof, "06_fault_case", params)}
         vs = merged["variants"] or variants
-        writes = [f"{A}/fdi/case_{merged['case']}.json"] + [f"{A}/fdi/case_{merged['case']}_{v}.npz" for v in vs]
+        writes = [str(L.case_path(merged["case"], R))] + [str(L.case_record_path(merged["case"], v, R)) for v in vs]
         case_files += writes
         yield nb("06_fault_case", name, params, title, obs + default + det + iso, writes), where
     if "07_fig2" in extra_pages:
@@ -309,37 +320,37 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         m08 = {**notebook_parameters("08_bank"), **_merge(prof, "08_bank", p08)}
         bvar = m08["variant"] or variants[-1]
         for s in range(1, n_y + 1):
-            files = observer_files(A, f"bank/without_{s}")
+            files = [str(f) for f in L.observer_files(L.bank_observer_dir(s, R))]
             bank += files
             yield Job(name=f"train_{tag}_bank_{s}", kind="train_bank", chain=chain, artifacts=A,
-                      params={"variant": bvar, "sensor": s, **{k: m08[k] for k in BANK_KEYS}},
+                      params={"variant": bvar, "sensor": s, **{k: m08[k] for k in K["bank"]}},
                       reads=setup + train_val, writes=files), where0
         yield nb("08_bank", page("08_bank"), p08, t08, setup + tests + obs + default + bank, []), where0
     for name, params, title, where in spec.get("09_benchmark", []):
         params = _check_params(f"{where}: {name}", "09_benchmark", params)
         merged = {**notebook_parameters("09_benchmark"), **_merge(prof, "09_benchmark", params)}
         label = merged["label"]
-        B = f"{A}/benchmark/{label}"
-        bp = {k: merged[k] for k in BENCH_KEYS}
+        calib = [str(L.benchmark_calibration_path(label, R))]
+        bp = {k: merged[k] for k in K["bench"]}
         # a run that names its methods waits only for the observers they need (the ceiling's run needs no bank)
         uses_bank = not merged["methods"] or any(m.startswith("bank") for m in merged["methods"])
         models = obs + (bank if uses_bank else []) + (list(extra_models) if not merged["methods"] else [])
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
-                  params=bp, reads=setup + models, writes=[f"{B}/calibration.json"],
+                  params=bp, reads=setup + models, writes=calib,
                   records=int(merged["n_calib"])), where
         n_jobs = bench_chunks(merged, n_y)
         from kkl_fdi.benchmark import BenchmarkSpec
         n_rec = BenchmarkSpec.from_parameters(merged).n_records(n_y)
         chunks = []
         for k in range(n_jobs):
-            files = [f"{B}/chunk_{k}_of_{n_jobs}.csv.gz", f"{B}/chunk_{k}_of_{n_jobs}.json"]
+            files = [str(f) for f in L.part_files(L.benchmark_chunk_stem(label, k, n_jobs, R))]
             chunks += files
             yield Job(name=f"bench_{tag}_{label}_chunk_{k}", kind="bench_chunk", chain=chain, artifacts=A,
-                      params={**bp, "job": k, "n_jobs": n_jobs}, reads=setup + models + [f"{B}/calibration.json"],
+                      params={**bp, "job": k, "n_jobs": n_jobs}, reads=setup + models + calib,
                       writes=files, records=n_rec // n_jobs), where
-        gathered = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
+        gathered = bench_results(A, label)
         yield Job(name=f"bench_{tag}_{label}_gather", kind="bench_gather", chain=chain, artifacts=A,
-                  params={**bp, "n_jobs": n_jobs}, reads=[f"{B}/calibration.json"] + chunks,
+                  params={**bp, "n_jobs": n_jobs}, reads=calib + chunks,
                   writes=gathered), where
         yield nb("09_benchmark", name, params, title, setup + models + gathered, []), where
 
@@ -352,28 +363,30 @@ def longrun_jobs(A: str, prof: dict, bench: dict):
     fresh build makes the default. The records also carry the CUSUM on r_i, standardised by the first
     benchmark run's calibration, and the gathering reads that run's results to choose the method that
     ``kkl-fdi detect`` uses by default."""
+    from kkl_fdi import layout as L
     from kkl_fdi.design import variants_for
+    from kkl_fdi.longrun import PARTS, LongRunSpec
+    K = keys()
+    R = Path(A)
     where = "main chain: 10_long_horizon"
     system = _system_of(_merge(prof, "01_model", {}))
     variant = variants_for(system)[-1]
     p10 = {**notebook_parameters("10_long_horizon"), **_merge(prof, "10_long_horizon", {})}
-    lp = {k: p10[k] for k in LONG_KEYS}
-    setup, obs = [f"{A}/setup.json"], observer_files(A, variant)
-    short = [f"{A}/observers/{variant}/thresholds_{s}.json" for s in ("detection", "isolation")]
-    from kkl_fdi.longrun import LongRunSpec
+    lp = {k: p10[k] for k in K["long"]}
+    setup, obs = [str(L.setup_path(R))], observer_files(A, variant)
+    short = [thresholds_file(A, variant, s) for s in ("detection", "isolation")]
     spec = LongRunSpec.from_parameters(lp)
-    parts = [f"{A}/longrun/{part}.{ext}" for part in ("calib", "eval") for ext in ("npz", "json")]
+    parts = [str(f) for part in PARTS for f in L.longrun_part_files(part, R)]
     samples = int(round((spec.hours_calib + spec.hours_eval) * 3600 * 133))
     label = bench["parameters"]["label"]
-    bcal = [f"{A}/benchmark/{label}/calibration.json"]
-    bres = [f"{A}/benchmark/{label}_decisions.csv.gz", f"{A}/benchmark/{label}.json"]
+    bcal = [str(L.benchmark_calibration_path(label, R))]
+    bres = bench_results(A, label)
     yield Job(name="long_main_records", kind="long_part", chain="main", artifacts=A,
               params={**lp, "variant": variant, "bench": label}, reads=setup + obs + bcal, writes=parts,
               records=samples), where
-    gathered = [f"{A}/observers/{variant}/thresholds_daily.json", f"{A}/longrun/summary.json",
-                f"{A}/longrun/cost.csv.gz"]
+    gathered = [thresholds_file(A, variant, "daily"), str(L.longrun_summary_path(R)), str(L.longrun_cost_path(R))]
     yield Job(name="long_main_gather", kind="long_gather", chain="main", artifacts=A,
-              params={**lp, "variant": variant, "bench": label, **{k: p10[k] for k in COST_KEYS}},
+              params={**lp, "variant": variant, "bench": label, **{k: p10[k] for k in K["cost"]}},
               reads=setup + obs + short + parts + bcal + bres, writes=gathered), where
     yield Job(name="10_long_horizon", kind="notebook", chain="main", artifacts=A, notebook="10_long_horizon",
               params=_merge(prof, "10_long_horizon", {"variant": variant, "bench_label": label}), title=None,
@@ -384,6 +397,7 @@ def slow_job(A: str, prof: dict):
     """The training of the geometry-aware observer with a slower z-filter (notebook 11's
     ``slow_lambda_range``; None there, or a system that is no phase network: no job). It uses notebook 03's
     training settings, but ``slow_epochs`` epochs, and writes ``observers/geometry-slow``."""
+    from kkl_fdi import layout as L
     from kkl_fdi.design import variants_for
     p11 = {**notebook_parameters("11_limit"), **_merge(prof, "11_limit", {})}
     system = _system_of(_merge(prof, "01_model", {}))
@@ -396,12 +410,11 @@ def slow_job(A: str, prof: dict):
     except ValueError as e:
         raise RunFileError(f"main chain: 11_limit: {e}") from None
     m03 = {**notebook_parameters("03_observer"), **_merge(prof, "03_observer", {})}
-    train_val = [f"{A}/data/{n}.{ext}" for n in ("train", "val") for ext in ("npz", "json")]
     from kkl_fdi.benchmark import SLOW
     return Job(name="train_main_geometry_slow", kind="train", chain="main", artifacts=A,
                params={"variant": "geometry", "name": SLOW, "lambda_range": lam,
-                       **{k: m03[k] for k in TRAIN_KEYS}, "epochs": int(p11["slow_epochs"])},
-               reads=[f"{A}/setup.json"] + train_val, writes=observer_files(A, SLOW))
+                       **{k: m03[k] for k in keys()["train"]}, "epochs": int(p11["slow_epochs"])},
+               reads=[str(L.setup_path(Path(A)))] + datasets(A, ("train", "val")), writes=observer_files(A, SLOW))
 
 
 def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None, slow=()):
@@ -410,44 +423,48 @@ def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None, slo
     first benchmark run measured, and sets the best KKL method beside the true-model ceiling of the run
     ``ceiling`` (the benchmark entry whose methods have it; None: the page leaves the ceiling out). ``slow``: the
     files of the slower-filter observer (:func:`slow_job`), a generator of the study too."""
+    from kkl_fdi import layout as L
     from kkl_fdi.design import variants_for
+    K = keys()
     where = "main chain: 11_limit"
     system = _system_of(_merge(prof, "01_model", {}))
     p11 = {**notebook_parameters("11_limit"), **_merge(prof, "11_limit", {})}
     obs = [f for v in variants_for(system) for f in observer_files(A, v)] + list(slow)
-    files = [f"{A}/limit/limit.npz", f"{A}/limit/limit.json"]
+    setup = [str(L.setup_path(Path(A)))]
+    files = [str(f) for f in L.limit_paths(Path(A))]
     yield Job(name="limit_main", kind="limit", chain="main", artifacts=A,
-              params={k: p11[k] for k in LIMIT_KEYS + (("slow_lambda_range", "slow_epochs") if slow else ())},
-              reads=[f"{A}/setup.json"] + obs, writes=files), where
+              params={k: p11[k] for k in K["limit"] + (K["slow"] if slow else ())},
+              reads=setup + obs, writes=files), where
     label = bench["parameters"]["label"]
     c_label = ceiling["parameters"]["label"] if ceiling else None
-    gathered = [f"{A}/benchmark/{b}{ext}" for b in (label, c_label) if b for ext in ("_decisions.csv.gz", ".json")]
+    gathered = [f for b in (label, c_label) if b for f in bench_results(A, b)]
     yield Job(name="11_limit", kind="notebook", chain="main", artifacts=A, notebook="11_limit",
               params=_merge(prof, "11_limit", {"bench_label": label, "ceiling_label": c_label}), title=None,
-              reads=[f"{A}/setup.json"] + obs + files + gathered, writes=[]), where
+              reads=setup + obs + files + gathered, writes=[]), where
 
 
-#: Parameters of notebook 11 that decide the limit study.
-LIMIT_KEYS = ("sigma", "n_twins", "n_noise", "t_end", "onset", "fa_per_run", "run_s", "seed")
-#: Parameters of notebook 10 that decide the long-run records and calibration, and its cost table.
-LONG_KEYS = ("sigma", "hours_calib", "hours_eval", "record_hours", "calib_record_hours", "block_s", "max_s",
-             "gumbel_s", "t_start", "targets_per_day", "default_per_day", "cusum_drifts", "tail_s",
-             "seed")
+@functools.cache
+def keys() -> dict:
+    """The parameters that decide each kind of job, by name, from the library and the book's recipes:
+    ``setup``, ``data``, ``train`` and ``bank`` (notebooks 01, 02, 03, 08: :mod:`kkl_fdi.book.pipeline`),
+    ``bench`` (notebook 09: :class:`kkl_fdi.benchmark.BenchmarkSpec`'s parameters), ``long`` (notebook 10:
+    :class:`kkl_fdi.longrun.LongRunSpec`'s fields), ``cost`` (notebook 10's cost table), ``limit`` and
+    ``slow`` (notebook 11: the limit study's settings, the slower filter's observer)."""
+    from dataclasses import fields
+
+    from kkl_fdi import limit
+    from kkl_fdi.benchmark import PARAMETERS
+    from kkl_fdi.book import pipeline as P
+    from kkl_fdi.longrun import LongRunSpec
+    return {"setup": P.SETUP_KEYS, "data": P.DATA_KEYS, "train": P.OBSERVER_PARAMETERS, "bank": P.BANK_KEYS,
+            # `label` is no field of the spec: it names the run's files (and so it decides them too)
+            "bench": ("label",) + PARAMETERS,
+            "long": tuple(f.name for f in fields(LongRunSpec)),
+            "cost": COST_KEYS, "limit": limit.SETTINGS, "slow": P.SLOW_KEYS}
+
+
+#: Parameters of notebook 10 that decide its cost table (the arguments of kkl_fdi.longrun.gather of these names).
 COST_KEYS = ("cost_seeds", "cost_fault_free")
-#: Parameters of notebook 01 that decide setup.json, and of notebook 02 that decide the datasets
-#: (kkl_fdi.book.pipeline.SETUP_KEYS, DATA_KEYS).
-SETUP_KEYS = ("system_config", "form", "n_nodes", "measured", "random_seed", "lambda_range")
-DATA_KEYS = ("n_train", "n_val", "n_test", "seed_train", "seed_val", "seed_test", "t_end", "n_samples", "burn_in",
-             "sigma", "noise_seed")
-#: Parameters of notebook 03 that decide a trained observer (the training job gets these).
-TRAIN_KEYS = ("epochs", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v_geometry", "hidden", "layers",
-              "seed", "precision")
-#: Parameters of notebook 08 that decide one observer of the bank.
-BANK_KEYS = ("epochs", "max_samples", "batch_size", "lr", "lambda_pde", "pde_batch", "noise_v", "hidden",
-             "layers", "seed", "precision")
-#: Parameters of notebook 09 that decide the benchmark's records and decisions.
-BENCH_KEYS = ("label", "sigma", "n_seeds", "n_fault_free", "n_calib", "methods", "kinds", "magnitudes", "sensors",
-              "t_end", "onset_range", "window", "t_start", "cusum_drift", "multipliers", "seed", "chunk")
 
 
 def bench_chunks(params: dict, n_y: int) -> int:
@@ -460,11 +477,28 @@ def bench_chunks(params: dict, n_y: int) -> int:
 
 
 def observer_files(A: str, variant: str) -> list:
-    return [f"{A}/observers/{variant}/{f}" for f in ("weights.pt", "config.json", "meta.json")]
+    """The files of the saved observer ``variant`` of the chain with artefact folder ``A``."""
+    from kkl_fdi import layout as L
+    return [str(f) for f in L.observer_files(L.observer_dir(variant, Path(A)))]
 
 
-def default_file(A: str) -> str:
-    return f"{A}/observers/default.json"
+def thresholds_file(A: str, variant: str, section: str) -> str:
+    from kkl_fdi import layout as L
+    from kkl_fdi.thresholds import thresholds_path
+    return str(thresholds_path(L.observer_dir(variant, Path(A)), section))
+
+
+def datasets(A: str, names) -> list:
+    """The files (``.npz``, ``.json``) of the datasets ``names``."""
+    from kkl_fdi import layout as L
+    return [str(f) for n in names for f in L.dataset_files(n, Path(A))]
+
+
+def bench_results(A: str, label: str) -> list:
+    """The gathered files of benchmark run ``label``: its decisions, then its summary."""
+    from kkl_fdi import layout as L
+    summary, decisions = L.benchmark_results(label, Path(A))
+    return [str(decisions), str(summary)]
 
 
 # ------------------------------------------------------------------------------------ foreign edits
@@ -553,18 +587,27 @@ def priorities(jobs: dict) -> dict:
 
 
 # ------------------------------------------------------------------------------------ code inputs
-SCRIPT_MODULES = {  # what each kind of script job imports (kkl_fdi modules), besides the runner
-    "setup": ["book.pipeline"],
-    "data": ["book.pipeline", "data"],
-    "train": ["book.pipeline", "training"],
-    "train_bank": ["book.pipeline", "bank", "training"],
-    "bench_calib": ["book.pipeline", "benchmark", "bank", "ukf"],
-    "bench_chunk": ["book.pipeline", "benchmark", "bank", "ukf"],
-    "bench_gather": ["benchmark"],
-    "long_part": ["book.pipeline", "longrun"],
-    "long_gather": ["book.pipeline", "longrun", "benchmark"],
-    "limit": ["book.pipeline", "limit"],
-}
+@functools.cache
+def script_imports(kind: str) -> frozenset:
+    """The kkl_fdi modules that the job runner (:data:`RUNNER`) imports to run a job of ``kind``: those of
+    its function (the runner's table ``RUN``), of the runner's functions that it calls, and of ``main``."""
+    tree = ast.parse((ROOT / RUNNER).read_text())
+    funcs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
+    run = next(n.value for n in tree.body if isinstance(n, ast.Assign)
+               and any(isinstance(t, ast.Name) and t.id == "RUN" for t in n.targets))
+    table = {k.value: v.id for k, v in zip(run.keys, run.values)}
+    if kind not in table:
+        raise KeyError(f"kind: {RUNNER} runs no job of kind {kind!r}; it runs {sorted(table)}")
+    out, seen, todo = set(), set(), [table[kind], "main"]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        out |= _imports_of(funcs[name])
+        todo += [c.func.id for c in ast.walk(funcs[name])
+                 if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id in funcs]
+    return frozenset(out)
 
 
 def package_files(job: Job) -> list:
@@ -573,7 +616,7 @@ def package_files(job: Job) -> list:
     if job.kind == "notebook":
         roots = notebook_imports(job.notebook)
     else:
-        roots = set(SCRIPT_MODULES[job.kind])
+        roots = set(script_imports(job.kind))
     mods = closure(roots | {"__init__"})
     files = sorted(str(_module_path(m).relative_to(ROOT)) for m in mods)
     data = sorted(str(p.relative_to(ROOT)) for p in (PKG / "data").glob("*.json"))

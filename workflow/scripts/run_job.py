@@ -135,35 +135,39 @@ def _bench_setup(job: J.Job):
     system = next(iter(models.values())).system
     spec = bm.BenchmarkSpec.from_parameters(job.params, models).validate(system.n_y)
     dt = next(iter(models.values())).meta["dt"]
-    return bm, system, models, spec, dt, A / "benchmark" / job.params["label"]
+    return bm, system, models, spec, dt, A
 
 
 def run_bench_calib(job: J.Job, log) -> None:
-    bm, system, models, spec, dt, B = _bench_setup(job)
+    from kkl_fdi import layout
+    bm, system, models, spec, dt, A = _bench_setup(job)
     part = bm.calibrate_run(system, models, spec, dt)
-    bm.save_calibration(part, B / "calibration.json", spec)
+    bm.save_calibration(part, layout.benchmark_calibration_path(job.params["label"], A), spec)
 
 
 def run_bench_chunk(job: J.Job, log) -> None:
-    bm, system, models, spec, dt, B = _bench_setup(job)
-    cal = bm.load_calibration(B / "calibration.json", spec)["calibration"]
+    from kkl_fdi import layout
+    bm, system, models, spec, dt, A = _bench_setup(job)
+    label = job.params["label"]
+    cal = bm.load_calibration(layout.benchmark_calibration_path(label, A), spec)["calibration"]
     rows_all = bm.scenarios(spec, system.n_y)
     k, n = job.params["job"], job.params["n_jobs"]
     part = bm.evaluate_rows(system, models, spec, dt, cal, bm.chunk_rows(rows_all, k, n), len(rows_all))
-    bm.save_part(part, B / f"chunk_{k}_of_{n}", spec)
+    bm.save_part(part, layout.benchmark_chunk_stem(label, k, n, A), spec)
 
 
 def run_bench_gather(job: J.Job, log) -> None:
     from kkl_fdi import benchmark as bm
+    from kkl_fdi import layout
     from kkl_fdi.systems import make_system
     A = ROOT / job.artifacts
-    B = A / "benchmark" / job.params["label"]
-    cal = bm.load_calibration(B / "calibration.json")
+    label = job.params["label"]
+    cal = bm.load_calibration(layout.benchmark_calibration_path(label, A))
     spec = cal["spec"]
-    n_y = make_system(json.loads((A / "setup.json").read_text())["system"]).n_y
+    n_y = make_system(json.loads(layout.setup_path(A).read_text())["system"]).n_y
     n = job.params["n_jobs"]
-    parts = [bm.load_part(B / f"chunk_{k}_of_{n}", spec) for k in range(n)]
-    bm.save_results(bm.gather(spec, n_y, cal, parts, cal["dt"]), A / "benchmark", job.params["label"])
+    parts = [bm.load_part(layout.benchmark_chunk_stem(label, k, n, A), spec) for k in range(n)]
+    bm.save_results(bm.gather(spec, n_y, cal, parts, cal["dt"]), layout.benchmark_dir(A), label)
 
 
 def run_long_part(job: J.Job, log) -> None:
@@ -173,7 +177,7 @@ def run_long_part(job: J.Job, log) -> None:
     obs = pipeline.load_observer(job.params["variant"], A)
     spec = L.LongRunSpec.from_parameters(job.params)
     cus = L.cusum_from_benchmark(A, job.params["bench"])
-    for name, part in L.run_parts(obs, spec, ("calib", "eval"), obs.meta["dt"], cusum=cus).items():
+    for name, part in L.run_parts(obs, spec, tuple(L.PARTS), obs.meta["dt"], cusum=cus).items():
         L.save_part(part, L.part_stem(A, name), spec, obs.config())
         t = part["timing"]
         print(f"{name}: {t['records']} records of {t['record_s'] / 3600:.2f} h, {t['samples']} samples; "
@@ -194,7 +198,7 @@ def run_limit(job: J.Job, log) -> None:
     from kkl_fdi import limit
     from kkl_fdi.book import pipeline
     A = ROOT / job.artifacts
-    models = pipeline.limit_models(A, job.params.get("slow_lambda_range"), job.params.get("slow_epochs"))
+    models = pipeline.limit_models(A, **{k: job.params[k] for k in pipeline.SLOW_KEYS if k in job.params})
     obs = next(iter(models.values()))
     kw = limit.settings(**job.params)
     res = limit.study(models, obs.system, obs.meta["dt"], **kw)
