@@ -27,7 +27,7 @@ def test_repeated_eigenvalue_is_not_controllable():
     (dict(n_z=104), "n_z"),
 ])
 def test_bad_design(kw, name):
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises(ValueError, match=f"^{name}:"):
         ObserverDesign(10, 5, **kw)
 
 
@@ -78,5 +78,5 @@ def test_filter_bad_inputs(design):
         design.filter(np.zeros((1, 5)), 0.01)
     with pytest.raises(ValueError, match=r"^dt:"):
         design.filter(np.zeros((4, 5)), 0.0)
-    with pytest.raises(ValueError, match="z0"):
+    with pytest.raises(ValueError, match="^z0:"):
         design.filter(np.zeros((4, 5)), 0.01, z0="bogus")

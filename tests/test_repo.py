@@ -112,3 +112,45 @@ def test_render_touches_prose_pages_that_glue_from_a_changed_notebook(tmp_path):
     assert render.touch_glue_readers(tmp_path) == ["theory.md"]
     assert reader.stat().st_mtime > nb.stat().st_mtime and other.stat().st_mtime == 1_000
     assert render.touch_glue_readers(tmp_path) == []            # now newer than the notebook: left alone
+
+
+def test_the_package_imports_form_no_cycle_and_the_library_never_imports_the_book():
+    """The import graph of ``kkl_fdi`` (imports inside functions included, those only for type checking and
+    of a module's own parent packages left out) has no cycle, and no module outside ``kkl_fdi.book`` imports
+    it: the book's plumbing depends on the library, never the other way round."""
+    import ast
+    sys.path.insert(0, str(ROOT / "workflow"))
+    import jobs as J
+
+    def name(p):
+        parts = list(p.relative_to(J.PKG).with_suffix("").parts)
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts) or "__init__"
+
+    def imports(m):
+        tree = ast.parse(J._module_path(m).read_text())
+        for node in ast.walk(tree):
+            for f in ("body", "orelse"):
+                if isinstance(getattr(node, f, None), list):
+                    setattr(node, f, [n for n in getattr(node, f) if not (
+                        isinstance(n, ast.If) and isinstance(n.test, ast.Name) and n.test.id == "TYPE_CHECKING")])
+        parents = {"__init__"} | {".".join(m.split(".")[:k]) for k in range(1, m.count(".") + 1)}
+        return J._imports_of(tree, m) - parents - {m}
+
+    graph = {name(p): set() for p in J.PKG.rglob("*.py")}
+    for m in graph:
+        graph[m] = imports(m)
+    assert {"benchmark.rules", "limit", "book.pipeline"} <= set(graph) and "benchmark" in graph["limit"]
+    book = {m for m in graph if m == "book" or m.startswith("book.")}
+    assert not {m: graph[m] & book for m in set(graph) - book if graph[m] & book}
+    state: dict = {}
+
+    def visit(m, path):
+        state[m] = "open"
+        for d in sorted(graph[m]):
+            assert state.get(d) != "open", "import cycle: " + " -> ".join(path[path.index(d):] + [d])
+            if d not in state:
+                visit(d, path + [d])
+        state[m] = "done"
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])

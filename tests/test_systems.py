@@ -72,35 +72,30 @@ def test_make_system_round_trip(system):
     (dict(form="authors", n=12), "n"),
 ])
 def test_bad_system_parameters(kw, name):
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises(ValueError, match=f"^{name}:"):
         kuramoto(**kw)
 
 
 def test_unknown_system():
-    with pytest.raises(ValueError, match="system"):
+    with pytest.raises(ValueError, match="^system:"):
         make_system({"system": "lorenz"})
 
 
 def test_rk4_bad_inputs(system):
-    with pytest.raises(ValueError, match="sigma_w"):
+    with pytest.raises(ValueError, match="^sigma_w:"):
         rk4(system, np.zeros(10), time_grid(1, 10), sigma_w=-1)
-    with pytest.raises(ValueError, match="n_samples"):
+    with pytest.raises(ValueError, match="^n_samples:"):
         time_grid(1.0, 1)
-    with pytest.raises(ValueError, match="x0"):
+    with pytest.raises(ValueError, match="^x0:"):
         rk4(system, np.zeros(9), time_grid(1, 10))
 
 
-def test_variants_for_a_system_and_chain_kind():
-    """The geometry-aware observer applies only to phase networks; the book keeps cells by that kind."""
-    from kkl_fdi.book.pages import chain_kind, system_kind
+def test_variants_for_a_system():
+    """The geometry-aware observer applies only to phase networks."""
     from kkl_fdi.book.pipeline import variants_for
     from kkl_fdi.systems import kuramoto, rossler
     assert variants_for(kuramoto("authors")) == ["paper", "geometry"]
     assert variants_for(rossler()) == ["paper"]
-    assert system_kind(rossler()) == "general" and system_kind(kuramoto("random", n=4, seed=1)) == "phase"
-    assert chain_kind(None) == "phase"
-    assert chain_kind({"notebooks": {"01_model": {"form": "random", "n_nodes": 6}}}) == "phase"
-    assert chain_kind({"notebooks": {"01_model": {"system_config": {"system": "rossler"}}}}) == "general"
 
 
 def test_describe_names_every_kind_with_its_parameters():

@@ -19,11 +19,6 @@ def glue(name: str, value, display: bool = False):
 KIND_TAGS = {"phase": "phase-network", "general": "general-system"}
 
 
-def system_kind(system) -> str:
-    """``"phase"`` for a phase network (shift-symmetric), else ``"general"``."""
-    return "phase" if system.phase_symmetric else "general"
-
-
 def select_cells(src, dst, kind: str):
     """Write notebook ``src`` to ``dst`` without the cells meant for the other kind of system
     (see :data:`KIND_TAGS`). The book build does this before papermill runs a notebook; run a notebook
@@ -36,15 +31,6 @@ def select_cells(src, dst, kind: str):
     nb.cells = [c for c in nb.cells if not drop & set(c.metadata.get("tags", []))]
     nbformat.write(nb, str(dst))
     return dst
-
-
-def chain_kind(chain) -> str:
-    """Which cells a chain of notebooks keeps: a chain of ``notebooks/systems.yml`` whose ``01_model``
-    names a ``system_config`` of a system that is not a phase network is ``"general"``; the main chain
-    (``chain=None``) and Kuramoto networks are ``"phase"``."""
-    from ..systems import make_system
-    cfg = ((chain or {}).get("notebooks", {}).get("01_model") or {}).get("system_config")
-    return system_kind(make_system(cfg)) if cfg else "phase"
 
 
 def build_records(directory):
