@@ -46,13 +46,13 @@ def main():
     ap.add_argument("--block", type=int, default=20000)
     ap.add_argument("--model", default=None, help="observer folder (default: the book's default observer)")
     a = ap.parse_args()
-    from kkl_fdi.book import pipeline
     from kkl_fdi.fdi import Detector
-    model = Path(a.model) if a.model else pipeline.observer_dir(pipeline.default_variant())
-    obs = pipeline.load_observer(None) if a.model is None else __import__("kkl_fdi").KKLObserver.load(model)
-    det = Detector.from_thresholds(obs, model)
+    from kkl_fdi.layout import default_observer_dir
+    model = Path(a.model) if a.model else default_observer_dir()
+    det = Detector.from_saved(model)          # the detector kkl-fdi detect runs on this folder
+    obs = det.obs
     dt, n_y = obs.meta["dt"], obs.system.n_y
-    out = {"model": str(model), "dt": dt}
+    out = {"model": str(model), "dt": dt, "method": det.method}
 
     n = int(a.hours * 3600 / dt)
     list(det.run_chunks(synthetic(2 * a.block, n_y, dt, a.block)))      # warm up (lazy imports, allocations)

@@ -6,6 +6,7 @@ never leaves a file that loads as if complete.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -136,16 +137,20 @@ def obtain(what: str, expected: dict, found, load, compute, maker: str | None = 
     return compute()
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` under a temporary name in the same folder, then move it into place:
-    a reader sees the old file or the new one, never half of one (every artefact is written so)."""
+@contextlib.contextmanager
+def atomic_open(path, mode: str = "w", guard: bool = True):
+    """Open a file to write under a temporary name in the same folder, and move it into place only when
+    the block ends without an error: a reader sees the old file or the new one, never half of one, and an
+    error or an interruption leaves nothing behind (every artefact, and ``kkl-fdi detect``'s output, is
+    written so). ``guard``: refuse the book's artefact folder outside its build (:func:`guard_write`)."""
     path = Path(path)
-    guard_write(path)
+    if guard:
+        guard_write(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        with os.fdopen(fd, mode) as fh:
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())   # mkstemp makes 0600; a saved file gets the usual mode
@@ -154,6 +159,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_open`)."""
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)
 
 
 def sha256_file(path) -> str:

@@ -30,7 +30,6 @@ import io
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -208,32 +207,23 @@ def cmd_detect(a) -> int:
               + [f"isolated{i}" for i in range(1, n + 1)] + [f"missing{i}" for i in range(1, n + 1)]
               + [f"invalid{i}" for i in range(1, n + 1)])
     fmt = ["%.9g"] * (1 + 2 * n) + ["%d"] * (1 + 3 * n)
-    out = Path(a.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix="." + out.name + ".", suffix=".tmp")
+    from .artifacts import atomic_open
     state = det.state()
-    try:
-        with open(p) as fh, os.fdopen(fd, "w") as w:
-            reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
-            w.write(",".join(header) + "\n")
-            blocks = _blocks(reader, fh, a.block)
-            first = next(blocks, None)
-            if first is None or first[0].size < 2:
-                raise CLIError(f"INPUT: {p} needs at least 2 samples")
-            import itertools
-            try:
-                for res in det.run_chunks(itertools.chain([first], blocks), state):
-                    np.savetxt(w, np.column_stack([res.t, res.r, res.dr, res.detected.astype(int),
-                                                   res.isolated.astype(int), res.missing.astype(int),
-                                                   res.invalid.astype(int)]), delimiter=",", fmt=fmt)
-            except ValueError as e:
-                raise CLIError(f"INPUT: {p}: {e}") from None
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with open(p) as fh, atomic_open(a.output, "w", guard=False) as w:
+        reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
+        w.write(",".join(header) + "\n")
+        blocks = _blocks(reader, fh, a.block)
+        first = next(blocks, None)
+        if first is None or first[0].size < 2:
+            raise CLIError(f"INPUT: {p} needs at least 2 samples")
+        import itertools
+        try:
+            for res in det.run_chunks(itertools.chain([first], blocks), state):
+                np.savetxt(w, np.column_stack([res.t, res.r, res.dr, res.detected.astype(int),
+                                               res.isolated.astype(int), res.missing.astype(int),
+                                               res.invalid.astype(int)]), delimiter=",", fmt=fmt)
+        except ValueError as e:
+            raise CLIError(f"INPUT: {p}: {e}") from None
     summ = state.summary()
     print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
@@ -249,12 +239,6 @@ def _warn_missing(summ) -> None:
         print(f"kkl-fdi: warning: {n} of {total} samples ({100 * n / total:.1f} %) have missing readings, held "
               f"at the last valid reading ({lost}); the decisions rest on readings the record does not have",
               file=sys.stderr)
-
-
-def _umask() -> int:
-    old = os.umask(0o022)
-    os.umask(old)
-    return old
 
 
 def _detect_stream(a, obs, det) -> int:
