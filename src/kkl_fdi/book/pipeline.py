@@ -232,7 +232,9 @@ def benchmark_models(root=None) -> dict:
     if slow is not None:
         models[SLOW] = slow
     n_y = next(iter(models.values())).system.n_y
-    if is_observer_dir(bank_observer_dir(n_y, root)):
+    # the bank only when every member is saved: a run that uses none of its methods (the ceiling's) does not
+    # wait for the bank's training jobs, and must not read a bank that is still being trained beside it
+    if all(is_observer_dir(bank_observer_dir(s, root)) for s in range(1, n_y + 1)):
         models["bank"] = load_bank(bank_dir(root), n_y)
     return models
 
