@@ -119,7 +119,7 @@ def test_missing_readings_are_held_counted_and_not_alarms(model):
     assert np.array_equal(np.stack([s.isolated for s in steps]), res.isolated)
     assert on.summary() == res.summary()
     y[0, 3] = np.nan
-    with pytest.raises(ValueError, match="sensor 4 has no valid reading"):
+    with pytest.raises(ValueError, match="^y: sensor 4 has no valid reading"):
         det.run(t, y)
 
 

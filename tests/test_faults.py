@@ -69,7 +69,7 @@ def test_faults_compose_and_validate():
     for kw, name in ((dict(kind="spike", sensor=1), "kind"), (dict(kind="bias", sensor=0), "sensor"),
                      (dict(kind="sigmoid", sensor=1, rate=0), "rate"),
                      (dict(kind="bias", sensor=1, onset=-1), "onset")):
-        with pytest.raises(ValueError, match=name):
+        with pytest.raises(ValueError, match=f"^{name}:"):
             Fault(**kw)
-    with pytest.raises(ValueError, match="sensor"):
+    with pytest.raises(ValueError, match="^sensor:"):
         apply(t, y0, [Fault("bias", 6)])

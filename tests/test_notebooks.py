@@ -20,7 +20,7 @@ def test_select_cells_keeps_the_cells_of_one_kind(tmp_path):
         assert len(got) == sum(1 for t in tags if not t & other)
         assert all(not other & set(c.metadata.get("tags", [])) for c in got)
         assert any(keep in c.metadata.get("tags", []) for c in got)
-    with pytest.raises(ValueError, match="kind"):
+    with pytest.raises(ValueError, match="^kind:"):
         select_cells(src, tmp_path / "x.ipynb", "spherical")
 
 
