@@ -1,0 +1,416 @@
+"""The hybrid detector: a KKL-anchored, bias-augmented filter bank with a multi-hypothesis GLR.
+
+The learned observer (book eq-observer) converges from any initial condition, without a prior; a
+filter with the true model weights the evidence optimally once it is near the truth. The bank below
+takes its start, and its restarts, from the KKL estimate x̂ and its evidence from the model f:
+
+* **the bank**: on each record, filter 0 is the nominal filter and filter i (1..n_y) carries the bias
+  b_i of sensor i in its state, y_k = h(x_k) + b_i e_i + v_k, with b_i a random walk of ``bias_rate``
+  (units of y per √s, b_i ~ N(0, bias_rate² · 1 s) at each anchor), as in the ceiling
+  (:func:`kkl_fdi.ukf.bias_bank`). Every filter has the true model of book eq-system:
+  x_{k+1} = RK4_δ(x_k) + δ w_k, w_k ~ N(0, σ_w² I) (so Q_k = q_inflation (σ_w δ_k)² I), v_k ~ N(0, σ_v² I);
+* **the anchor**: every filter starts at the sample of ``t_anchor`` (the observer's settling time;
+  nothing before it is read) from the KKL estimate x̂(t_anchor), with the covariance P_KKL of the
+  KKL's measured error (``x0_sd`` or ``P0``), and the bias at 0. The bank never receives a record's
+  true initial state: its only inputs are the readings, the time grid, x̂ and settings;
+* **the circle**: innovations and the differences of estimates are wrapped to (−π, π] in the
+  coordinates the system declares periodic (:func:`periodic_coordinates`); nothing else is specific
+  to an oscillator network, so the bank runs on every system of the book;
+* **re-anchoring**: when the nominal filter and the KKL disagree, d_k² = δ_kᵀ (P_k + P_KKL)⁻¹ δ_k >
+  k² with δ_k the wrapped difference x̂⁻_k − x̂_KKL(t_k) of the unmeasured coordinates, the filter has
+  lost lock, and the record's whole bank restarts from the KKL estimate of that sample. (The measured
+  coordinates are pinned by the readings in both estimates; a disagreement there is the signature of a
+  sensor fault, which is the GLR's business.) A record whose filters' state or covariance stops being
+  finite or positive definite restarts the same way, so the bank never returns NaN (a NaN statistic
+  never crosses a threshold, so it would answer "no fault"). Each restart is reported (:class:`Reanchor`);
+* **the test**: with ℓ^j_k the Gaussian log-likelihood of filter j's innovation, the log-likelihood
+  ratio of "sensor i is biased" against "no fault" is λ^i_k = ℓ^i_k − ℓ^0_k, and its CUSUM
+  g^i_k = max(0, g^i_{k−1} + λ^i_k) is the multiple-model GLR of Willsky & Jones (1976) with the onset
+  left to Page's recursion (Page 1954). A fault is detected when some g^i crosses its threshold and the
+  largest g^i isolates (the caller takes the argmax). At a restart, every filter of the record starts
+  from the same anchor, so no hypothesis carries evidence over the others: the sample's λ is 0 (its
+  innovation is measured against the anchor's prior, not a residual) and g is reset to 0. What g held
+  before the restart stays in the returned history, so a crossing before a lock loss still counts.
+
+The measurement map is the system's h(x) = x[measured] (:meth:`kkl_fdi.systems.System.h`), so the
+update is the exact linear Kalman update for either prediction; readings that are missing or invalid
+(NaN, ±inf, beyond :data:`kkl_fdi.observer.INVALID_ABS`) never enter it: that sensor's row is left out
+of the update and of the likelihood at that sample (the likelihood is the marginal one of the valid
+readings, for every hypothesis alike).
+
+Two predictions (``filter``): ``"ukf"``, the unscented transform of :mod:`kkl_fdi.ukf` (scaled sigma
+points, α = 1, β = 2, κ = 0; Julier & Uhlmann 2004), and ``"ekf"``, the extended Kalman filter of the
+bias-augmented state (F the exact Jacobian of the RK4 step by forward-mode differentiation; for a bias
+that enters the output only, Friedland's (1969) two-stage filter is an algebraically equivalent
+factorisation of it). Both are exact on a linear system. The UKF is the default: measured in
+``perf/hybrid.py``, its prediction costs one batched model call on 2n + 1 points, while the Jacobian
+of a model given only as a torch function costs several times that.
+
+All filters of all records run in lock-step, batched with torch in float64 on the CPU or a CUDA device
+(:func:`kkl_fdi.utils.default_device`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .observer import INVALID_ABS
+from .simulate import rk4_step
+from .utils import default_device, time_steps
+
+#: The method's name, in the benchmark's tables and the CLI's ``--method``.
+METHOD = "hybrid-glr"
+#: The predictions the bank offers (see the module docstring).
+FILTERS = ("ukf", "ekf")
+#: Restart causes, in :class:`Reanchor` and :attr:`HybridResult.cause`'s codes 1 and 2.
+CAUSES = ("lock", "covariance")
+
+
+@dataclass(frozen=True)
+class Reanchor:
+    """One restart of a record's bank: record index (0-based), sample, time (s) and cause
+    (``"lock"``: the nominal filter lost lock on the KKL estimate; ``"covariance"``: a filter's state or
+    covariance stopped being finite or positive definite)."""
+
+    record: int
+    sample: int
+    time: float
+    cause: str
+
+
+@dataclass
+class HybridResult:
+    """The bank's output on B records of T samples (numpy arrays; 0 before the anchor).
+
+    ``glr`` (B, T, n_y): g^i, the CUSUM of λ^i; ``llr`` (B, T, n_y): λ^i; ``loglik`` (B, T, n_y + 1): ℓ^j
+    (j = 0 nominal); ``nis`` (B, T): the nominal filter's normalised innovation squared divided by the
+    number of valid readings (about 1 when the filter is consistent); ``distance`` (B, T): d_k, the
+    Mahalanobis distance of the lock test; ``x_nominal`` (B, T, n_x): the nominal filter's estimate (NaN
+    before the anchor); ``cause`` (B, T) int8: 0, or 1 + the index of the restart's cause in
+    :data:`CAUSES`; ``reanchors``: those restarts in time order (the anchor itself is not one).
+    """
+
+    t: np.ndarray
+    anchor: int
+    glr: np.ndarray
+    llr: np.ndarray
+    loglik: np.ndarray
+    nis: np.ndarray
+    distance: np.ndarray
+    x_nominal: np.ndarray
+    cause: np.ndarray
+    reanchors: list = field(default_factory=list)
+    method: str = METHOD
+
+    @property
+    def n_reanchors(self) -> np.ndarray:
+        """Restarts per record (B,)."""
+        return (self.cause > 0).sum(axis=-1)
+
+    def isolate(self) -> np.ndarray:
+        """The most likely hypothesis at each sample (B, T): the 1-based sensor of the largest g^i."""
+        return np.argmax(self.glr, axis=-1) + 1
+
+
+def periodic_coordinates(system) -> np.ndarray:
+    """Boolean mask (n_x,) of the coordinates the system declares 2π-periodic: its ``periodic``
+    attribute when it has one (a bool, or the 0-based indices of the angles), else every coordinate of
+    a ``phase_symmetric`` system (:class:`kkl_fdi.systems.System`: 2π-periodic in each) and none
+    otherwise."""
+    mask = np.zeros(system.n_x, dtype=bool)
+    p = getattr(system, "periodic", None)
+    if p is None:
+        mask[:] = bool(getattr(system, "phase_symmetric", False))
+    elif isinstance(p, (bool, np.bool_)):
+        mask[:] = bool(p)
+    else:
+        mask[np.asarray(list(p), dtype=int)] = True
+    return mask
+
+
+def invalid_readings(y) -> np.ndarray:
+    """Readings that never enter a filter: NaN, ±inf and magnitudes beyond
+    :data:`kkl_fdi.observer.INVALID_ABS` (the observer's :func:`kkl_fdi.observer.screen` rule)."""
+    y = np.asarray(y, dtype=np.float64)
+    return ~(np.abs(y) <= INVALID_ABS)
+
+
+def _positive(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a number > 0, got {value!r}") from None
+    if not v > 0 or not np.isfinite(v):
+        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+    return v
+
+
+def _kkl_covariance(n_x: int, x0_sd, P0) -> np.ndarray:
+    """P_KKL (n_x, n_x) from exactly one of ``x0_sd`` (scalar or (n_x,), > 0) and ``P0`` (positive
+    definite)."""
+    if (x0_sd is None) == (P0 is None):
+        raise ValueError("x0_sd: give exactly one of x0_sd (the KKL's error standard deviations) and P0 "
+                         "(its error covariance)")
+    if P0 is None:
+        sd = np.asarray(x0_sd, dtype=np.float64)
+        if sd.ndim > 1 or (sd.ndim == 1 and sd.shape != (n_x,)):
+            raise ValueError(f"x0_sd: expected a number or shape ({n_x},), got shape {sd.shape}")
+        if not np.all(sd > 0) or not np.all(np.isfinite(sd)):
+            raise ValueError(f"x0_sd: standard deviations must be finite and > 0, got {x0_sd}")
+        return np.diag(np.broadcast_to(sd, (n_x,)) ** 2)
+    P = np.asarray(P0, dtype=np.float64)
+    if P.shape != (n_x, n_x):
+        raise ValueError(f"P0: expected shape ({n_x}, {n_x}), got {P.shape}")
+    if not np.all(np.isfinite(P)) or not np.allclose(P, P.T, rtol=1e-12, atol=0.0):
+        raise ValueError("P0: must be a finite symmetric matrix")
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        raise ValueError("P0: not positive definite") from None
+    return P
+
+
+def _kkl_estimate(system, t, y, x_hat, observer):
+    if (x_hat is None) == (observer is None):
+        raise ValueError("x_hat: give exactly one of x_hat (the KKL estimate) and observer")
+    if x_hat is not None:
+        return np.asarray(x_hat, dtype=np.float64)
+    from .observer import screen
+    held = np.stack([screen(r)[0] for r in y])
+    return observer.estimate(t, held).x_hat
+
+
+def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=None, observer=None,
+                sigma_w: float = 0.02, sigma_v: float = 0.02, bias_rate: float = 0.05,
+                reanchor_k: float = 8.0, q_inflation: float = 1.0, filter: str = "ukf", device=None,
+                jitter: float = 1e-10) -> HybridResult:
+    """Run the hybrid bank (module docstring) on records ``y`` (B, T, n_y) or (T, n_y) sampled on ``t``.
+
+    ``x_hat`` (B, T, n_x): the KKL estimate (:meth:`kkl_fdi.observer.KKLObserver.estimate`), or
+    ``observer`` to compute it (invalid readings held, :func:`kkl_fdi.observer.screen`); only its
+    samples from ``t_anchor`` on are read. ``x0_sd`` (a number or (n_x,)): the KKL's error standard
+    deviation per state (its measured RMSE), or ``P0`` (n_x, n_x) its error covariance: the anchor's
+    covariance and P_KKL of the lock test. ``reanchor_k``: the lock test's k, in standard deviations.
+    ``sigma_w``, ``sigma_v``: the process and measurement noise levels; ``bias_rate``: the bias
+    random walk; ``filter``: ``"ukf"`` or ``"ekf"``.
+
+    Everything is checked before any computation: a ``ValueError`` names the parameter.
+    """
+    import torch
+
+    sigma_w, sigma_v = _positive("sigma_w", sigma_w), _positive("sigma_v", sigma_v)
+    bias_rate, q_inflation = _positive("bias_rate", bias_rate), _positive("q_inflation", q_inflation)
+    reanchor_k = _positive("reanchor_k", reanchor_k)
+    if filter not in FILTERS:
+        raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
+    if not jitter >= 0:
+        raise ValueError(f"jitter: must be ≥ 0, got {jitter}")
+    n_x, n_y = system.n_x, system.n_y
+    P_kkl = _kkl_covariance(n_x, x0_sd, P0)
+    t = np.asarray(t, dtype=np.float64)
+    dts = time_steps(t)
+    y = np.asarray(y, dtype=np.float64)
+    squeeze = y.ndim == 2
+    if squeeze:
+        y = y[None]
+    if y.ndim != 3 or y.shape[1:] != (t.size, n_y):
+        raise ValueError(f"y: expected shape (B, {t.size}, {n_y}), got {y.shape}")
+    try:
+        t_anchor = float(t_anchor)
+    except (TypeError, ValueError):
+        raise ValueError(f"t_anchor: must be a time in s, got {t_anchor!r}") from None
+    if not t[0] - 1e-12 <= t_anchor < t[-1]:
+        raise ValueError(f"t_anchor: must lie in [{t[0]}, {t[-1]}) s, the record's span, got {t_anchor}")
+    k_a = int(np.argmax(t >= t_anchor - 1e-9 * max(1.0, abs(t_anchor))))
+    x_hat = _kkl_estimate(system, t, y, x_hat, observer)
+    if x_hat.ndim == 2:
+        x_hat = x_hat[None]
+    if x_hat.shape != (y.shape[0], t.size, n_x):
+        raise ValueError(f"x_hat: expected shape ({y.shape[0]}, {t.size}, {n_x}), got {x_hat.shape}")
+    if not np.all(np.isfinite(x_hat[:, k_a:])):
+        raise ValueError("x_hat: the KKL estimate must be finite from t_anchor on")
+
+    dev = default_device(device)
+    dd = dict(dtype=torch.float64, device=dev)
+    B, T, H, n = y.shape[0], t.size, n_y + 1, n_x + 1
+    BH = B * H
+    meas = list(system.measured)
+    per = periodic_coordinates(system)
+    per_y = torch.as_tensor(per[meas], device=dev)
+    unmeasured = [j for j in range(n_x) if j not in meas] or list(range(n_x))
+    per_u = torch.as_tensor(per[unmeasured], device=dev)
+
+    bad = invalid_readings(y)
+    some_bad = bad.any(axis=(0, 2))                                                  # (T,): any record
+    Y = torch.as_tensor(np.where(bad, 0.0, y), **dd).repeat_interleave(H, dim=0)     # filter b·H + j
+    valid = torch.as_tensor(~bad, device=dev).repeat_interleave(H, dim=0)           # (BH, T, n_y)
+    Xk = torch.as_tensor(x_hat, **dd)                                                # (B, T, n_x)
+    Pk = torch.as_tensor(P_kkl, **dd)
+    u_idx = torch.as_tensor(unmeasured, device=dev)
+    Pk_u = Pk[u_idx[:, None], u_idx]
+
+    def choose(mask, a: float, b: float):      # torch.where on two float64 numbers
+        return torch.where(mask, torch.tensor(a, **dd), torch.tensor(b, **dd))
+
+    # H = [C | e_i]: the measured coordinates, plus the bias of the filter's sensor
+    Hm = torch.zeros((H, n_y, n), **dd)
+    Hm[:, torch.arange(n_y), torch.as_tensor(meas)] = 1.0
+    Hm[torch.arange(1, H), torch.arange(n_y), n_x] = 1.0
+    Hm = Hm.repeat(B, 1, 1)                                                           # (BH, n_y, n)
+    biased = torch.arange(BH, device=dev) % H > 0
+    P_anchor = torch.zeros((BH, n, n), **dd)
+    P_anchor[:, :n_x, :n_x] = Pk
+    P_anchor[:, n_x, n_x] = choose(biased, bias_rate ** 2 * 1.0, 0.0) + jitter
+    L_anchor = torch.linalg.cholesky(P_anchor)
+    q_bias = choose(biased, bias_rate ** 2, 0.0)
+    R_all = sigma_v ** 2 * torch.eye(n_y, **dd).expand(BH, n_y, n_y)
+    eye_n = torch.eye(n, **dd)
+    log2pi = float(np.log(2 * np.pi))
+    f = system.f_torch
+    predict = _ukf_predict if filter == "ukf" else _ekf_predict
+
+    def wrap_where(d, periodic, every):         # wrap to (−π, π] the periodic columns of d
+        if every:
+            return torch.remainder(d + np.pi, 2 * np.pi) - np.pi
+        return torch.where(periodic, torch.remainder(d + np.pi, 2 * np.pi) - np.pi, d) if periodic.any() else d
+
+    all_y, all_u = bool(per[meas].all()), bool(per[unmeasured].all())
+
+    def update(x, P, k):
+        """The linear update with the valid readings of sample k: (x, P, Cholesky factor of P, ℓ, NIS per
+        valid reading, ok), ok False where something stopped being finite or positive definite."""
+        if some_bad[k]:
+            m = valid[:, k]                                                          # (BH, n_y)
+            Hk, R = Hm * m[..., None], torch.diag_embed(choose(m, sigma_v ** 2, 1.0))
+            nu = torch.where(m, Y[:, k] - torch.einsum("bij,bj->bi", Hm, x), 0.0)
+            n_valid = m.sum(-1).to(x.dtype)
+        else:
+            Hk, R, n_valid = Hm, R_all, float(n_y)
+            nu = Y[:, k] - torch.einsum("bij,bj->bi", Hm, x)
+        nu = wrap_where(nu, per_y, all_y)         # a masked innovation is 0, and stays 0
+        PHt = P @ Hk.transpose(1, 2)
+        S = Hk @ PHt + R
+        Ls, info_s = torch.linalg.cholesky_ex(S)
+        K = torch.cholesky_solve(PHt.transpose(1, 2), Ls).transpose(1, 2)           # P Hᵀ S⁻¹
+        x = x + torch.einsum("bij,bj->bi", K, nu)
+        A = eye_n - K @ Hk
+        P = A @ P @ A.transpose(1, 2) + K @ R @ K.transpose(1, 2)                     # Joseph form
+        P = 0.5 * (P + P.transpose(1, 2))
+        Lp, info_p = torch.linalg.cholesky_ex(P)
+        w = torch.linalg.solve_triangular(Ls, nu[..., None], upper=False)[..., 0]
+        nis = (w * w).sum(-1)
+        ll = -0.5 * (nis + 2 * torch.log(torch.diagonal(Ls, dim1=1, dim2=2)).sum(-1) + n_valid * log2pi)
+        ok = (info_s == 0) & (info_p == 0) & torch.isfinite(ll + x.sum(-1) + P.sum((-2, -1)))
+        return x, P, Lp, ll, nis / (n_valid.clamp(min=1) if some_bad[k] else n_valid), ok
+
+    def per_record(flag):               # (BH,) → (B,): any filter of the record
+        return flag.reshape(B, H).any(-1)
+
+    def restart(x, P, Lp, k, which):    # the records ``which`` (B,) restart from the KKL estimate at k
+        rf = which.repeat_interleave(H)
+        xa = torch.zeros((BH, n), **dd)
+        xa[:, :n_x] = Xk[:, k].repeat_interleave(H, dim=0)
+        return (torch.where(rf[:, None], xa, x), torch.where(rf[:, None, None], P_anchor, P),
+                torch.where(rf[:, None, None], L_anchor, Lp))
+
+    glr = torch.zeros((B, T, n_y), **dd)
+    llr = torch.zeros((B, T, n_y), **dd)
+    loglik = torch.zeros((B, T, H), **dd)
+    nis_out = torch.zeros((B, T), **dd)
+    dist = torch.zeros((B, T), **dd)
+    x_nom = torch.full((B, T, n_x), float("nan"), **dd)
+    cause = torch.zeros((B, T), dtype=torch.int8, device=dev)
+    g = torch.zeros((B, n_y), **dd)
+    none = torch.zeros(B, dtype=torch.bool, device=dev)
+    x, P, Lp = restart(torch.zeros((BH, n), **dd), P_anchor, L_anchor, k_a, ~none)
+    for k in range(k_a, T):
+        fresh = ~none if k == k_a else none
+        if k > k_a:
+            dt = float(dts[k - 1])
+            x, P = predict(f, x, P, Lp, dt, n_x, q_inflation * (sigma_w * dt) ** 2 + jitter,
+                           q_bias * dt + jitter)
+            broken = per_record(~torch.isfinite(x.sum(-1) + P.sum((-2, -1))))
+            d = wrap_where(x[::H, u_idx] - Xk[:, k, u_idx], per_u, all_u)
+            Lm, info_m = torch.linalg.cholesky_ex(P[::H][:, u_idx[:, None], u_idx] + Pk_u)
+            v = torch.linalg.solve_triangular(Lm, d[..., None], upper=False)[..., 0]
+            d2 = (v * v).sum(-1)
+            broken = broken | (info_m != 0) | ~torch.isfinite(d2)
+            lock = ~broken & (d2 > reanchor_k ** 2)
+            dist[:, k] = torch.where(broken, 0.0, d2).sqrt()
+            fresh = broken | lock
+            if bool(fresh.any()):
+                cause[:, k] = torch.where(broken, 2, torch.where(lock, 1, 0)).to(torch.int8)
+                x, P, Lp = restart(x, P, Lp, k, fresh)
+        x, P, Lp, ll, nis, ok = update(x, P, k)
+        failed = per_record(~ok)        # the update broke: restart from the anchor, without this sample
+        if bool(failed.any()):
+            x, P, Lp = restart(x, P, Lp, k, failed)
+            if k > k_a:
+                cause[:, k] = torch.where(failed & (cause[:, k] == 0), 2, cause[:, k]).to(torch.int8)
+            fresh = fresh | failed
+            ll, nis = torch.nan_to_num(ll), torch.nan_to_num(nis)
+        ll = ll.reshape(B, H)
+        lam = ll[:, 1:] - ll[:, :1]
+        g = torch.clamp(g + lam, min=0.0)
+        nis = nis[::H]
+        if bool(fresh.any()):
+            ll = torch.where(fresh[:, None], 0.0, ll)
+            lam = torch.where(fresh[:, None], 0.0, lam)
+            g = torch.where(fresh[:, None], 0.0, g)
+            nis = torch.where(fresh, 0.0, nis)
+        glr[:, k], llr[:, k], loglik[:, k], nis_out[:, k] = g, lam, ll, nis
+        x_nom[:, k] = x[::H, :n_x]
+
+    cause_np = cause.cpu().numpy()
+    events = [Reanchor(int(b), int(k), float(t[k]), CAUSES[int(cause_np[b, k]) - 1])
+              for k, b in sorted((k, b) for b, k in zip(*np.nonzero(cause_np)))]
+    out = HybridResult(t=t, anchor=k_a, glr=glr.cpu().numpy(), llr=llr.cpu().numpy(),
+                       loglik=loglik.cpu().numpy(), nis=nis_out.cpu().numpy(), distance=dist.cpu().numpy(),
+                       x_nominal=x_nom.cpu().numpy(), cause=cause_np, reanchors=events)
+    if squeeze:
+        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause"):
+            setattr(out, name, getattr(out, name)[0])
+    return out
+
+
+def _process_noise(N, n, q_state, q_bias, like):
+    import torch
+    q = torch.full((N, n), q_state, dtype=like.dtype, device=like.device)
+    q[:, n - 1] = q_bias
+    return torch.diag_embed(q)
+
+
+def _ukf_predict(f, x, P, L, dt, n_x, q_state, q_bias):
+    """The unscented prediction of (x, P) over one RK4 step, from L with P = L Lᵀ (scaled sigma points,
+    α = 1, β = 2, κ = 0: weight 1/(2n) on each of the 2n outer points, 0 on the centre's mean term and 2
+    on its covariance term); the biases (the last coordinate) are constant over the step, their random
+    walk is ``q_bias``."""
+    import torch
+    N, n = x.shape
+    D = float(np.sqrt(n)) * L.transpose(1, 2)
+    Xs = torch.cat([x[:, None], x[:, None] + D, x[:, None] - D], 1)                       # (N, 2n + 1, n)
+    Xp = Xs.clone()
+    Xp[..., :n_x] = rk4_step(f, Xs[..., :n_x].reshape(-1, n_x), dt).reshape(N, 2 * n + 1, n_x)
+    xm = Xp[:, 1:].mean(1)
+    dX = Xp - xm[:, None]
+    Pp = (dX[:, 1:].transpose(1, 2) @ dX[:, 1:]) / (2 * n) + 2.0 * dX[:, 0, :, None] * dX[:, 0, None, :]
+    Pp = Pp + _process_noise(N, n, q_state, q_bias, x)
+    return xm, 0.5 * (Pp + Pp.transpose(1, 2))
+
+
+def _ekf_predict(f, x, P, L, dt, n_x, q_state, q_bias):
+    """The extended prediction: x⁻ = RK4_δ(x), P⁻ = F P Fᵀ + Q with F the exact Jacobian of the RK4
+    step (forward-mode differentiation, one pass on n_x copies of the batch) and 1 for the bias."""
+    import torch
+    import torch.autograd.forward_ad as fwad
+    N, n = x.shape
+    rep = x[:, None, :n_x].expand(N, n_x, n_x).reshape(-1, n_x)
+    tangents = torch.eye(n_x, dtype=x.dtype, device=x.device).expand(N, n_x, n_x).reshape(-1, n_x)
+    with fwad.dual_level():
+        out = fwad.unpack_dual(rk4_step(f, fwad.make_dual(rep, tangents), dt))
+    F = torch.eye(n, dtype=x.dtype, device=x.device).expand(N, n, n).clone()
+    F[:, :n_x, :n_x] = out.tangent.reshape(N, n_x, n_x).transpose(1, 2)
+    Pp = F @ P @ F.transpose(1, 2) + _process_noise(N, n, q_state, q_bias, x)
+    xp = out.primal.reshape(N, n_x, n_x)[:, 0]
+    return torch.cat([xp, x[:, n_x:]], 1), 0.5 * (Pp + Pp.transpose(1, 2))

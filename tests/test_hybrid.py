@@ -1,0 +1,327 @@
+"""The hybrid detector (kkl_fdi.hybrid): a KKL-anchored, bias-augmented filter bank with a GLR."""
+import inspect
+
+import numpy as np
+import pytest
+import torch
+
+from kkl_fdi.hybrid import METHOD, hybrid_bank, periodic_coordinates
+from kkl_fdi.scenario import simulate_case
+from kkl_fdi.systems import System, kuramoto, rossler
+
+JITTER = 1e-10   # the bank's default jitter, which the closed form below reproduces
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """The bank's per-step tensors are small: threads only contend (20× slower on a busy 2-core machine)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+class Linear(System):
+    """ẋ = A x, y = x[measured]: the Kalman filter is exact."""
+
+    def __init__(self, A, measured):
+        A = np.asarray(A, dtype=np.float64)
+        super().__init__(name="linear", n_x=A.shape[0], measured=tuple(measured))
+        self.A = A
+
+    def f_torch(self, x):
+        return x @ torch.as_tensor(self.A.T).to(x)
+
+
+class Broken(Linear):
+    """A model that must never be evaluated (bad input is refused before any computation)."""
+
+    def f_torch(self, x):
+        raise AssertionError("the model was evaluated")
+
+
+LIN = Linear([[0.0, 1.0, 0.0], [-1.0, -0.3, 0.5], [0.0, 0.0, -0.5]], measured=(0, 2))
+
+
+def simulate_linear(system, t, x0, sigma, seed):
+    rng = np.random.default_rng(seed)
+    x = np.empty((t.size, system.n_x))
+    x[0] = x0
+    for k in range(1, t.size):
+        dt = t[k] - t[k - 1]
+        x[k] = x[k - 1] + dt * (system.A @ x[k - 1]) + sigma * np.sqrt(dt) * rng.standard_normal(system.n_x)
+    return x, x[:, list(system.measured)] + sigma * rng.standard_normal((t.size, system.n_y))
+
+
+def kalman_logliks(system, t, y, x_anchor, P_kkl, k_a, sigma_w, sigma_v, bias_rate):
+    """The closed-form Kalman filter of each hypothesis (nominal, then a bias on each sensor) on the
+    RK4-discretised linear model: ℓ^j_k for k > k_a, with invalid readings left out of the update."""
+    n_x, n_y = system.n_x, system.n_y
+    n = n_x + 1
+    C = system.output_matrix()
+    out = np.zeros((t.size, n_y + 1))
+    for j in range(n_y + 1):
+        Hj = np.hstack([C, np.zeros((n_y, 1))])
+        if j:
+            Hj[j - 1, n_x] = 1.0
+        x = np.append(x_anchor, 0.0)
+        P = np.zeros((n, n))
+        P[:n_x, :n_x] = P_kkl
+        P[n_x, n_x] = (bias_rate ** 2 if j else 0.0) + JITTER
+        for k in range(k_a, t.size):
+            if k > k_a:
+                dt = t[k] - t[k - 1]
+                M = dt * system.A
+                Phi = np.eye(n)
+                Phi[:n_x, :n_x] = np.eye(n_x) + M + M @ M / 2 + M @ M @ M / 6 + M @ M @ M @ M / 24
+                q = np.full(n, (sigma_w * dt) ** 2 + JITTER)
+                q[n_x] = (bias_rate ** 2 * dt if j else 0.0) + JITTER
+                x, P = Phi @ x, Phi @ P @ Phi.T + np.diag(q)
+            ok = np.isfinite(y[k])
+            Hk, nu = Hj[ok], y[k][ok] - Hj[ok] @ x
+            S = Hk @ P @ Hk.T + sigma_v ** 2 * np.eye(ok.sum())
+            K = P @ Hk.T @ np.linalg.inv(S)
+            x, P = x + K @ nu, (np.eye(n) - K @ Hk) @ P
+            if k > k_a:
+                out[k, j] = -0.5 * (nu @ np.linalg.solve(S, nu) + np.log(np.linalg.det(S))
+                                    + ok.sum() * np.log(2 * np.pi))
+    return out
+
+
+@pytest.mark.parametrize("filt", ["ukf", "ekf"])
+def test_logliks_on_a_linear_system_are_the_kalman_filters(filt):
+    t = np.arange(400) * 0.01
+    x, y = simulate_linear(LIN, t, [1.0, 0.0, -0.5], 0.02, seed=3)
+    y[50:60, 0] += 0.3                                  # a bias on sensor 1, to give λ¹ something to do
+    y[[120, 121, 300], 1] = np.nan                      # missing readings: left out of the update
+    y[200, 0] = np.inf
+    k_a = 40
+    x_hat = x + np.random.default_rng(4).normal(0.0, 0.1, x.shape)
+    P_kkl = np.diag([0.1, 0.2, 0.1]) ** 2
+    kw = dict(sigma_w=0.05, sigma_v=0.02, bias_rate=0.1)
+    r = hybrid_bank(LIN, t, y, x_hat, t_anchor=t[k_a], P0=P_kkl, reanchor_k=1e6, filter=filt, **kw)
+    ref = kalman_logliks(LIN, t, y, x_hat[k_a], P_kkl, k_a, **kw)
+    assert r.anchor == k_a and not r.reanchors
+    np.testing.assert_allclose(r.loglik, ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(r.llr, ref[:, 1:] - ref[:, :1], rtol=1e-8, atol=1e-8)
+    assert np.all(r.loglik[:k_a + 1] == 0)
+
+
+def test_the_bank_never_reads_what_comes_before_the_anchor():
+    """Two records whose true initial states, readings and KKL estimates differ before t_anchor but agree
+    from it on give the same bank, to rounding; the bank has no parameter for a true state at all."""
+    s = kuramoto()
+    a, b = (simulate_case(s, [], sigma=0.02, seed=seed, t_end=2.0) for seed in (1, 2))
+    assert np.abs(a["x0"] - b["x0"]).max() > 0.5
+    t, k_a = a["t"], 120
+    rng = np.random.default_rng(0)
+    xa = a["x"] + rng.normal(0.0, 0.05, a["x"].shape)
+    y, x_hat = np.stack([a["y"], a["y"]]), np.stack([xa, xa])
+    y[1, :k_a], x_hat[1, :k_a] = b["y"][:k_a], b["x"][:k_a]    # record 1: another start, same from t_anchor
+    r = hybrid_bank(s, t, y, x_hat, t_anchor=t[k_a], x0_sd=0.05)
+    for name in ("glr", "llr", "loglik", "nis", "distance"):
+        v = getattr(r, name)
+        np.testing.assert_allclose(v[1], v[0], rtol=1e-12, atol=1e-12, err_msg=name)
+        assert np.all(v[:, :k_a] == 0), name
+    np.testing.assert_allclose(r.x_nominal[1, k_a:], r.x_nominal[0, k_a:], rtol=1e-12, atol=1e-12)
+    assert np.isnan(r.x_nominal[:, :k_a]).all()
+    params = inspect.signature(hybrid_bank).parameters
+    assert not {"x0", "x_true", "x0_true"} & set(params)
+
+
+def test_a_filter_that_lost_lock_is_reanchored_and_recovers():
+    """The anchor is 1.5 rad off on every unmeasured phase while the filter is told 0.05 rad; the KKL
+    estimate is right from 0.1 s after the anchor on. The bank re-anchors there, once, and its
+    innovations are consistent again; without re-anchoring they stay far from consistent."""
+    s = kuramoto()
+    rec = simulate_case(s, [], sigma=0.02, seed=5, t_end=4.0)
+    t, k_a = rec["t"], 100
+    un = [j for j in range(s.n_x) if j not in s.measured]
+    x_hat = rec["x"] + np.random.default_rng(1).normal(0.0, 0.05, rec["x"].shape)
+    x_hat[:k_a + 14, un] += 1.5
+    r = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=t[k_a], x0_sd=0.05)
+    assert [e.cause for e in r.reanchors] == ["lock"]
+    e = r.reanchors[0]
+    assert e.record == 0 and k_a < e.sample <= k_a + 14 and e.time == t[e.sample]
+    assert r.n_reanchors.tolist() == 1
+    late = slice(e.sample + 100, None)
+    assert 0.7 < r.nis[late].mean() < 1.4
+    assert r.distance[late].max() < 8.0
+    assert r.glr[late].max() < 10.0
+    stuck = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=t[k_a], x0_sd=0.05, reanchor_k=1e6)
+    assert not stuck.reanchors
+    assert stuck.nis[late].mean() > 2.0
+
+
+def test_a_covariance_that_breaks_restarts_the_bank_instead_of_giving_nan():
+    """An unobservable unstable mode (ẋ₂ = 200 x₂): its variance overflows within a few hundred samples.
+    The bank restarts from the anchor each time (cause "covariance"), and every statistic stays finite."""
+    s = Linear([[-1.0, 0.0], [0.0, 200.0]], measured=(0,))
+    t = np.arange(600) * 0.01
+    x = np.zeros((t.size, 2))
+    x[:, 0] = np.exp(-t)
+    y = x[:, :1] + 0.02 * np.random.default_rng(0).standard_normal((t.size, 1))
+    x_hat = x + 0.01
+    r = hybrid_bank(s, t, y, x_hat, t_anchor=0.0, x0_sd=0.05)
+    assert r.reanchors and {e.cause for e in r.reanchors} == {"covariance"}
+    for name in ("glr", "llr", "loglik", "nis", "distance"):
+        assert np.isfinite(getattr(r, name)).all(), name
+    assert np.isfinite(r.x_nominal).all()
+
+
+def test_invalid_readings_never_enter_the_filter():
+    s = kuramoto()
+    rec = simulate_case(s, [], sigma=0.02, seed=7, t_end=2.0)
+    t, k_a = rec["t"], 60
+    x_hat = rec["x"] + np.random.default_rng(2).normal(0.0, 0.05, rec["x"].shape)
+    bad = [(100, 0), (101, 0), (150, 3), (151, 1)]
+    runs = []
+    for value in (np.nan, np.inf, -2e12, 1e300):
+        y = rec["y"].copy()
+        for k, i in bad:
+            y[k, i] = value
+        runs.append(hybrid_bank(s, t, y, x_hat, t_anchor=t[k_a], x0_sd=0.05))
+    for r in runs:
+        assert not r.reanchors
+        for name in ("glr", "llr", "loglik", "nis"):
+            assert np.isfinite(getattr(r, name)).all()
+            np.testing.assert_array_equal(getattr(r, name), getattr(runs[0], name))
+    clean = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=t[k_a], x0_sd=0.05)
+    np.testing.assert_array_equal(clean.loglik[:100], runs[0].loglik[:100])
+    assert not np.array_equal(clean.loglik[100], runs[0].loglik[100])
+
+
+def test_an_observer_computes_the_estimate_from_held_readings():
+    """``observer=``: its estimate is computed on the readings with the invalid ones held (an observer
+    refuses NaN), and the bank is the one given that estimate."""
+    s = kuramoto()
+    rec = simulate_case(s, [], sigma=0.02, seed=8, t_end=1.0)
+    x_hat = rec["x"] + 0.01
+    seen = []
+
+    class Stub:
+        def estimate(self, t, y):
+            seen.append(np.array(y))
+            return type("E", (), {"x_hat": np.broadcast_to(x_hat, y.shape[:-1] + (s.n_x,)).copy()})()
+
+    y = rec["y"].copy()
+    y[50, 2] = np.nan
+    a = hybrid_bank(s, rec["t"], y, observer=Stub(), t_anchor=0.3, x0_sd=0.05)
+    b = hybrid_bank(s, rec["t"], y, x_hat, t_anchor=0.3, x0_sd=0.05)
+    assert np.isfinite(seen[0]).all() and seen[0][0, 50, 2] == y[49, 2]
+    np.testing.assert_array_equal(a.glr, b.glr)
+
+
+def good_args():
+    t = np.arange(50) * 0.01
+    return dict(system=Broken([[0.0, 1.0], [-1.0, 0.0]], measured=(0,)), t=t, y=np.zeros((2, 50, 1)),
+                x_hat=np.zeros((2, 50, 2)), t_anchor=0.1, x0_sd=0.1)
+
+
+@pytest.mark.parametrize("change, name", [
+    ({"x0_sd": 0.0}, "x0_sd"),
+    ({"x0_sd": -0.1}, "x0_sd"),
+    ({"x0_sd": [0.1, np.nan]}, "x0_sd"),
+    ({"x0_sd": [0.1, 0.1, 0.1]}, "x0_sd"),
+    ({"x0_sd": None}, "x0_sd"),
+    ({"x0_sd": None, "P0": [[1.0, 2.0], [2.0, 1.0]]}, "P0"),
+    ({"x0_sd": None, "P0": [[1.0, 0.0], [0.0, 0.0]]}, "P0"),
+    ({"x0_sd": None, "P0": [[1.0, 0.1], [0.0, 1.0]]}, "P0"),
+    ({"x0_sd": None, "P0": np.eye(3)}, "P0"),
+    ({"P0": np.eye(2)}, "x0_sd"),
+    ({"sigma_v": 0.0}, "sigma_v"),
+    ({"sigma_v": -1.0}, "sigma_v"),
+    ({"sigma_w": 0.0}, "sigma_w"),
+    ({"sigma_w": np.nan}, "sigma_w"),
+    ({"reanchor_k": 0.0}, "reanchor_k"),
+    ({"reanchor_k": -3.0}, "reanchor_k"),
+    ({"bias_rate": 0.0}, "bias_rate"),
+    ({"q_inflation": 0.0}, "q_inflation"),
+    ({"filter": "pf"}, "filter"),
+    ({"t_anchor": 0.49}, "t_anchor"),
+    ({"t_anchor": -1.0}, "t_anchor"),
+    ({"y": np.zeros((2, 49, 1))}, "y"),
+    ({"y": np.zeros((2, 50, 2))}, "y"),
+    ({"x_hat": np.zeros((2, 50, 3))}, "x_hat"),
+    ({"x_hat": np.zeros((1, 50, 2))}, "x_hat"),
+    ({"x_hat": np.full((2, 50, 2), np.nan)}, "x_hat"),
+    ({"x_hat": None}, "x_hat"),
+    ({"t": np.zeros(50)}, "t"),
+])
+def test_bad_input_is_refused_before_any_computation(change, name):
+    kw = good_args()
+    kw.update(change)
+    with pytest.raises(ValueError, match=f"^{name}:"):
+        hybrid_bank(kw.pop("system"), kw.pop("t"), kw.pop("y"), kw.pop("x_hat"), **kw)
+
+
+def test_estimates_before_the_anchor_may_be_anything():
+    kw = good_args()
+    kw["x_hat"][:, :5] = np.nan
+    kw["system"] = Linear([[0.0, 1.0], [-1.0, 0.0]], measured=(0,))
+    r = hybrid_bank(kw.pop("system"), kw.pop("t"), kw.pop("y"), kw.pop("x_hat"), **kw)
+    assert np.isfinite(r.glr).all()
+
+
+def test_periodic_coordinates_come_from_the_system():
+    assert periodic_coordinates(kuramoto()).all()
+    assert not periodic_coordinates(rossler()).any()
+    s = Linear(np.zeros((3, 3)), measured=(0,))
+    s.periodic = (2,)
+    assert periodic_coordinates(s).tolist() == [False, False, True]
+
+
+def test_wrapped_innovations_ignore_whole_turns():
+    """Readings of an angle written modulo 2π (an instrument's wrapped output) give the bank of the
+    unwrapped readings."""
+    s = kuramoto()
+    rec = simulate_case(s, [], sigma=0.02, seed=9, t_end=1.5)
+    x_hat = rec["x"] + np.random.default_rng(3).normal(0.0, 0.05, rec["x"].shape)
+    a = hybrid_bank(s, rec["t"], rec["y"], x_hat, t_anchor=0.3, x0_sd=0.05)
+    b = hybrid_bank(s, rec["t"], np.mod(rec["y"], 2 * np.pi), x_hat, t_anchor=0.3, x0_sd=0.05)
+    np.testing.assert_allclose(b.loglik, a.loglik, rtol=1e-7, atol=1e-7)
+
+
+# --------------------------------------------------------------------------- detection
+T_END, T_ANCHOR, ONSET, THRESHOLD = 6.0, 1.5, 3.5, 15.0
+FAULTS = [[], [], [], [{"kind": "bias", "sensor": 2, "onset": ONSET, "magnitude": 0.1}],
+          [{"kind": "bias", "sensor": 4, "onset": ONSET, "magnitude": 0.1}]]
+
+
+@pytest.fixture(scope="module")
+def kuramoto_bank():
+    s = kuramoto()
+    recs = [simulate_case(s, f, sigma=0.02, seed=20 + i, t_end=T_END) for i, f in enumerate(FAULTS)]
+    x = np.stack([r["x"] for r in recs])
+    x_hat = x + np.random.default_rng(5).normal(0.0, 0.05, x.shape)   # the KKL, to its measured error
+    return recs[0]["t"], hybrid_bank(s, recs[0]["t"], np.stack([r["y"] for r in recs]), x_hat,
+                                     t_anchor=T_ANCHOR, x0_sd=0.05)
+
+
+def test_no_false_alarm_on_fault_free_records(kuramoto_bank):
+    t, r = kuramoto_bank
+    assert METHOD == r.method == "hybrid-glr"
+    assert r.glr[:3].max() < THRESHOLD / 2
+    assert r.n_reanchors[:3].tolist() == [0, 0, 0]
+    assert 0.8 < r.nis[:3, r.anchor + 1:].mean() < 1.2
+
+
+def test_a_bias_is_detected_and_isolated_to_its_sensor(kuramoto_bank):
+    t, r = kuramoto_bank
+    onset = int(np.argmax(t >= ONSET))
+    for b, sensor in ((3, 2), (4, 4)):
+        assert r.glr[b, :onset].max() < THRESHOLD / 2
+        k = int(np.argmax(r.glr[b].max(-1) > THRESHOLD))
+        assert onset <= k < onset + int(1.0 / (t[1] - t[0])), "detected within 1 s"
+        assert r.isolate()[b, k] == sensor
+        assert r.isolate()[b, -1] == sensor
+
+
+def test_the_bank_runs_on_the_rossler_system():
+    s = rossler()
+    recs = [simulate_case(s, f, sigma=0.02, seed=30, t_end=5.0)
+            for f in ([], [{"kind": "bias", "sensor": 2, "onset": 2.5, "magnitude": 0.2}])]
+    x_hat = np.stack([r["x"] for r in recs]) + np.random.default_rng(6).normal(0.0, 0.05, (2, recs[0]["t"].size, 3))
+    r = hybrid_bank(s, recs[0]["t"], np.stack([q["y"] for q in recs]), x_hat, t_anchor=1.0, x0_sd=0.05)
+    assert r.glr[0].max() < THRESHOLD / 2 and not r.reanchors
+    assert r.glr[1].max() > THRESHOLD and r.isolate()[1, -1] == 2
