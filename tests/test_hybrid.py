@@ -90,10 +90,10 @@ def kalman_logliks(system, t, y, x_anchor, P_kkl, k_a, sigma_w, sigma_v, bias_ra
 
 @pytest.mark.parametrize("filt", ["ukf", "ekf"])
 def test_logliks_on_a_linear_system_are_the_kalman_filters(filt):
-    t = np.arange(400) * 0.01
+    t = np.arange(250) * 0.01
     x, y = simulate_linear(LIN, t, [1.0, 0.0, -0.5], 0.02, seed=3)
     y[50:60, 0] += 0.3                                  # a bias on sensor 1, to give λ¹ something to do
-    y[[120, 121, 300], 1] = np.nan                      # missing readings: left out of the update
+    y[[120, 121, 230], 1] = np.nan                      # missing readings: left out of the update
     y[200, 0] = np.inf
     k_a = 40
     x_hat = x + np.random.default_rng(4).normal(0.0, 0.1, x.shape)

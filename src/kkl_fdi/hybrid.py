@@ -42,9 +42,13 @@ Two predictions (``filter``): ``"ukf"``, the unscented transform of :mod:`kkl_fd
 points, α = 1, β = 2, κ = 0; Julier & Uhlmann 2004), and ``"ekf"``, the extended Kalman filter of the
 bias-augmented state (F the exact Jacobian of the RK4 step by forward-mode differentiation; for a bias
 that enters the output only, Friedland's (1969) two-stage filter is an algebraically equivalent
-factorisation of it). Both are exact on a linear system. The UKF is the default: measured in
-``perf/hybrid.py``, its prediction costs one batched model call on 2n + 1 points, while the Jacobian
-of a model given only as a torch function costs several times that.
+factorisation of it). Both are exact on a linear system. The UKF is the default: its prediction is
+one batched model call on 2n + 1 points, while the Jacobian of a model given only as a torch function
+costs several times that. Measured with ``perf/hybrid.py`` (one CPU thread, 8 records of 10 s, in one
+run): the UKF bank runs at 0.9–1.1× the speed of the ceiling's :func:`kkl_fdi.ukf.bias_bank`, the EKF
+bank at 0.12–0.23×, on the Kuramoto network and the Rössler system alike, and the two give the same
+GLR maxima, delays and isolations to the digits printed (the steps are short against the model's
+curvature, so the unscented transform's second-order terms hardly matter).
 
 All filters of all records run in lock-step, batched with torch in float64 on the CPU or a CUDA device
 (:func:`kkl_fdi.utils.default_device`).
@@ -270,12 +274,13 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     f = system.f_torch
     predict = _ukf_predict if filter == "ukf" else _ekf_predict
 
-    def wrap_where(d, periodic, every):         # wrap to (−π, π] the periodic columns of d
+    def wrap_where(d, periodic, every, some):   # wrap to (−π, π] the periodic columns of d
         if every:
             return torch.remainder(d + np.pi, 2 * np.pi) - np.pi
-        return torch.where(periodic, torch.remainder(d + np.pi, 2 * np.pi) - np.pi, d) if periodic.any() else d
+        return torch.where(periodic, torch.remainder(d + np.pi, 2 * np.pi) - np.pi, d) if some else d
 
-    all_y, all_u = bool(per[meas].all()), bool(per[unmeasured].all())
+    wrap_y = (per_y, bool(per[meas].all()), bool(per[meas].any()))
+    wrap_u = (per_u, bool(per[unmeasured].all()), bool(per[unmeasured].any()))
 
     def update(x, P, k):
         """The linear update with the valid readings of sample k: (x, P, Cholesky factor of P, ℓ, NIS per
@@ -288,7 +293,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         else:
             Hk, R, n_valid = Hm, R_all, float(n_y)
             nu = Y[:, k] - torch.einsum("bij,bj->bi", Hm, x)
-        nu = wrap_where(nu, per_y, all_y)         # a masked innovation is 0, and stays 0
+        nu = wrap_where(nu, *wrap_y)         # a masked innovation is 0, and stays 0
         PHt = P @ Hk.transpose(1, 2)
         S = Hk @ PHt + R
         Ls, info_s = torch.linalg.cholesky_ex(S)
@@ -331,7 +336,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
             x, P = predict(f, x, P, Lp, dt, n_x, q_inflation * (sigma_w * dt) ** 2 + jitter,
                            q_bias * dt + jitter)
             broken = per_record(~torch.isfinite(x.sum(-1) + P.sum((-2, -1))))
-            d = wrap_where(x[::H, u_idx] - Xk[:, k, u_idx], per_u, all_u)
+            d = wrap_where(x[::H, u_idx] - Xk[:, k, u_idx], *wrap_u)
             Lm, info_m = torch.linalg.cholesky_ex(P[::H][:, u_idx[:, None], u_idx] + Pk_u)
             v = torch.linalg.solve_triangular(Lm, d[..., None], upper=False)[..., 0]
             d2 = (v * v).sum(-1)
