@@ -208,8 +208,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     reanchor_k = _positive("reanchor_k", reanchor_k)
     if filter not in FILTERS:
         raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
-    if not jitter >= 0:
-        raise ValueError(f"jitter: must be ≥ 0, got {jitter}")
+    jitter = _positive("jitter", jitter)   # > 0: the nominal filter's bias has variance jitter only
     n_x, n_y = system.n_x, system.n_y
     P_kkl = _kkl_covariance(n_x, x0_sd, P0)
     t = np.asarray(t, dtype=np.float64)
