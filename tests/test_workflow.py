@@ -67,15 +67,10 @@ def would_run(repo: Path) -> set:
 
 
 @pytest.fixture(scope="module")
-def repo(tmp_path_factory):
-    keep = os.environ.get("KKL_FDI_TEST_REPO")   # developers: reuse a built copy between runs
-    if keep and (Path(keep) / "_build/html/index.html").exists():
-        return Path(keep)
-    r = copy_repo(Path(keep) if keep else tmp_path_factory.mktemp("book"))
-    t0 = time.perf_counter()
-    build(r)
-    print(f"tiny build: {time.perf_counter() - t0:.0f} s")
-    return r
+def repo(tiny_book):
+    """The tiny book, built once for the session (conftest.tiny_book; $KKL_FDI_TEST_REPO reuses a built copy).
+    tests/test_notebook_options.py reads it first, untouched; the tests below then edit and rebuild it."""
+    return tiny_book
 
 
 def records(repo: Path) -> dict:
