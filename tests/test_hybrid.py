@@ -131,8 +131,9 @@ def test_the_bank_never_reads_what_comes_before_the_anchor():
 
 def test_a_filter_that_lost_lock_is_reanchored_and_recovers():
     """The anchor is 1.5 rad off on every unmeasured phase while the filter is told 0.05 rad; the KKL
-    estimate is right from 0.1 s after the anchor on. The bank re-anchors there, once, and its
-    innovations are consistent again; without re-anchoring they stay far from consistent."""
+    estimate is right from 0.1 s after the anchor on. The filter's windowed NIS says it is inconsistent
+    once its window (``lock_window`` = 1 s) is full, the KKL disagrees, and the bank re-anchors there,
+    once; its innovations are consistent again. Without re-anchoring they stay far from consistent."""
     s = kuramoto()
     rec = simulate_case(s, [], sigma=0.02, seed=5, t_end=4.0)
     t, k_a = rec["t"], 100
@@ -142,7 +143,8 @@ def test_a_filter_that_lost_lock_is_reanchored_and_recovers():
     r = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=t[k_a], x0_sd=0.05)
     assert [e.cause for e in r.reanchors] == ["lock"]
     e = r.reanchors[0]
-    assert e.record == 0 and k_a < e.sample <= k_a + 14 and e.time == t[e.sample]
+    W = int(round(1.0 / np.median(np.diff(t))))
+    assert e.record == 0 and k_a + 14 <= e.sample <= k_a + W + 1 and e.time == t[e.sample]
     assert r.n_reanchors.tolist() == 1
     late = slice(e.sample + 100, None)
     assert 0.7 < r.nis[late].mean() < 1.4

@@ -16,13 +16,37 @@ takes its start, and its restarts, from the KKL estimate x̂ and its evidence fr
 * **the circle**: innovations and the differences of estimates are wrapped to (−π, π] in the
   coordinates the system declares periodic (:func:`periodic_coordinates`); nothing else is specific
   to an oscillator network, so the bank runs on every system of the book;
-* **re-anchoring**: when the nominal filter and the KKL disagree, d_k² = δ_kᵀ (P_k + P_KKL)⁻¹ δ_k >
-  k² with δ_k the wrapped difference x̂⁻_k − x̂_KKL(t_k) of the unmeasured coordinates, the filter has
-  lost lock, and the record's whole bank restarts from the KKL estimate of that sample. (The measured
-  coordinates are pinned by the readings in both estimates; a disagreement there is the signature of a
-  sensor fault, which is the GLR's business.) A record whose filters' state or covariance stops being
-  finite or positive definite restarts the same way, so the bank never returns NaN (a NaN statistic
-  never crosses a threshold, so it would answer "no fault"). Each restart is reported (:class:`Reanchor`);
+* **re-anchoring**: the bank has lost lock when the filter of the hypothesis the test favours is
+  inconsistent with its own readings *and* the KKL disagrees with it. The KKL is the place to go back
+  to, not the detector of lock loss: its error is heavy-tailed (on the trained Kuramoto observer,
+  excursions of more than 1 rad after the settling time on 18 of 60 records), so a disagreement alone
+  pulls a locked filter onto a wandering KKL. The rule, tested at each sample k once the filter has W
+  updates since the anchor or its last restart:
+
+  - the tested filter j*: the nominal filter (j* = 0) while every g^i ≤ ``lead_glr``, else the filter of
+    the leading hypothesis, j* = argmax_i g^i. Once a sensor is faulty the nominal filter is the wrong
+    model and is *expected* to be inconsistent, so testing it would restart the bank at every fault
+    and erase the fault's evidence (g and the bias states are reset at a restart); the biased filter
+    of the winning hypothesis explains a fault of its sensor, and a lock loss that no hypothesis
+    explains still shows in its innovations. (We test the most likely filter rather than suspend the
+    test while a g^i leads, because a lost lock can make some g^i grow too: suspension would then
+    never re-anchor.) ``lead_glr`` = 5 lies below every threshold measured (≥ 10 on 30-s records), so
+    a hypothesis leads before it is detected;
+  - inconsistent: the windowed NIS of filter j*, N_k = Σ_{m=k−W}^{k−1} ν_mᵀ S_m⁻¹ ν_m over its last W
+    updates (``lock_window`` s, W = round(lock_window / median δ) samples), exceeds the (1 − ``lock_p``)
+    quantile of χ² with ν = the number of valid readings in the window (Wilson–Hilferty's
+    approximation, ν(1 − 2/(9ν) + z√(2/(9ν)))³ with z = Φ⁻¹(1 − lock_p), relative error < 10⁻³ for
+    ν ≥ 50). For a consistent filter each test fires with probability about ``lock_p``;
+  - the KKL disagrees: d_k² = δ_kᵀ (P_k + P_KKL)⁻¹ δ_k > k² (``reanchor_k``), with δ_k the wrapped
+    difference x̂⁻_k − x̂_KKL(t_k) of filter j*'s unmeasured coordinates. (The measured coordinates are
+    pinned by the readings in both estimates; a disagreement there is the signature of a sensor fault,
+    which is the GLR's business.)
+
+  Then the record's whole bank restarts from the KKL estimate of that sample, and the window starts
+  again, so two lock restarts are at least W samples apart. A record whose filters' state or
+  covariance stops being finite or positive definite restarts the same way at once, so the bank never
+  returns NaN (a NaN statistic never crosses a threshold, so it would answer "no fault"). Each restart
+  is reported (:class:`Reanchor`);
 * **the test**: with ℓ^j_k the Gaussian log-likelihood of filter j's innovation, the log-likelihood
   ratio of "sensor i is biased" against "no fault" is λ^i_k = ℓ^i_k − ℓ^0_k, and its CUSUM
   g^i_k = max(0, g^i_{k−1} + λ^i_k) is the multiple-model GLR of Willsky & Jones (1976) with the onset
@@ -31,6 +55,10 @@ takes its start, and its restarts, from the KKL estimate x̂ and its evidence fr
   from the same anchor, so no hypothesis carries evidence over the others: the sample's λ is 0 (its
   innovation is measured against the anchor's prior, not a residual) and g is reset to 0. What g held
   before the restart stays in the returned history, so a crossing before a lock loss still counts.
+  Since a lock restart needs the leading hypothesis's own filter to be inconsistent, a fault that a
+  hypothesis explains is not erased by one. The CUSUM starts at ``start`` (default: the anchor); λ is
+  computed, and the lock test runs, from the anchor on, so the decisions can begin once the anchor's
+  transient has settled (a too-confident anchor otherwise leaves a g that never settles out).
 
 The measurement map is the system's h(x) = x[measured] (:meth:`kkl_fdi.systems.System.h`), so the
 update is the exact linear Kalman update for either prediction; readings that are missing or invalid
@@ -90,7 +118,10 @@ class HybridResult:
     ``glr`` (B, T, n_y): g^i, the CUSUM of λ^i; ``llr`` (B, T, n_y): λ^i; ``loglik`` (B, T, n_y + 1): ℓ^j
     (j = 0 nominal); ``nis`` (B, T): the nominal filter's normalised innovation squared divided by the
     number of valid readings (about 1 when the filter is consistent); ``distance`` (B, T): d_k, the
-    Mahalanobis distance of the lock test; ``x_nominal`` (B, T, n_x): the nominal filter's estimate (NaN
+    Mahalanobis distance of the lock test; ``window_nis`` (B, T): N_k / ν of the lock test's filter
+    (0 until its window is full; about 1 when that filter is consistent); ``tested`` (B, T) int8: the
+    lock test's filter j* (0 nominal, i the bias on sensor i); ``start``: the sample the CUSUM starts
+    at (g is 0 before it); ``x_nominal`` (B, T, n_x): the nominal filter's estimate (NaN
     before the anchor); ``cause`` (B, T) int8: 0, or 1 + the index of the restart's cause in
     :data:`CAUSES`; ``reanchors``: those restarts in time order (the anchor itself is not one).
     """
@@ -104,6 +135,9 @@ class HybridResult:
     distance: np.ndarray
     x_nominal: np.ndarray
     cause: np.ndarray
+    window_nis: np.ndarray = None
+    tested: np.ndarray = None
+    start: int = 0
     reanchors: list = field(default_factory=list)
     method: str = METHOD
 
@@ -187,15 +221,20 @@ def _kkl_estimate(system, t, y, x_hat, observer):
 
 def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=None, observer=None,
                 sigma_w: float = 0.02, sigma_v: float = 0.02, bias_rate: float = 0.05,
-                reanchor_k: float = 8.0, q_inflation: float = 1.0, filter: str = "ukf", device=None,
-                jitter: float = 1e-10) -> HybridResult:
+                reanchor_k: float = 8.0, lock_window: float = 1.0, lock_p: float = 1e-4,
+                lead_glr: float = 5.0, start: float | None = None, q_inflation: float = 1.0,
+                filter: str = "ukf", device=None, jitter: float = 1e-10) -> HybridResult:
     """Run the hybrid bank (module docstring) on records ``y`` (B, T, n_y) or (T, n_y) sampled on ``t``.
 
     ``x_hat`` (B, T, n_x): the KKL estimate (:meth:`kkl_fdi.observer.KKLObserver.estimate`), or
     ``observer`` to compute it (invalid readings held, :func:`kkl_fdi.observer.screen`); only its
     samples from ``t_anchor`` on are read. ``x0_sd`` (a number or (n_x,)): the KKL's error standard
     deviation per state (its measured RMSE), or ``P0`` (n_x, n_x) its error covariance: the anchor's
-    covariance and P_KKL of the lock test. ``reanchor_k``: the lock test's k, in standard deviations.
+    covariance and P_KKL of the lock test. ``reanchor_k``: the lock test's k, in standard deviations;
+    ``lock_window`` (s), ``lock_p`` (in (0, 1)) and ``lead_glr`` (≥ 0): its window W, false-restart
+    probability per test and the level above which the leading hypothesis's filter is tested (module
+    docstring). ``start`` (s, in [t_anchor, t[-1]]; default ``t_anchor``): the CUSUM starts at its
+    sample.
     ``sigma_w``, ``sigma_v``: the process and measurement noise levels; ``bias_rate``: the bias
     random walk; ``filter``: ``"ukf"`` or ``"ekf"``.
 
@@ -206,6 +245,16 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     sigma_w, sigma_v = _positive("sigma_w", sigma_w), _positive("sigma_v", sigma_v)
     bias_rate, q_inflation = _positive("bias_rate", bias_rate), _positive("q_inflation", q_inflation)
     reanchor_k = _positive("reanchor_k", reanchor_k)
+    lock_window = _positive("lock_window", lock_window)
+    lock_p = _positive("lock_p", lock_p)
+    if not lock_p < 1:
+        raise ValueError(f"lock_p: must lie in (0, 1), got {lock_p!r}")
+    try:
+        lead_glr = float(lead_glr)
+    except (TypeError, ValueError):
+        raise ValueError(f"lead_glr: must be a number >= 0, got {lead_glr!r}") from None
+    if not (lead_glr >= 0 and np.isfinite(lead_glr)):
+        raise ValueError(f"lead_glr: must be a finite number >= 0, got {lead_glr!r}")
     if filter not in FILTERS:
         raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
     jitter = _positive("jitter", jitter)   # > 0: the nominal filter's bias has variance jitter only
@@ -226,6 +275,20 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     if not t[0] - 1e-12 <= t_anchor < t[-1]:
         raise ValueError(f"t_anchor: must lie in [{t[0]}, {t[-1]}) s, the record's span, got {t_anchor}")
     k_a = int(np.argmax(t >= t_anchor - 1e-9 * max(1.0, abs(t_anchor))))
+    if start is None:
+        k_s = k_a
+    else:
+        try:
+            start = float(start)
+        except (TypeError, ValueError):
+            raise ValueError(f"start: must be a time in s, got {start!r}") from None
+        if not t[k_a] - 1e-9 * max(1.0, abs(t[k_a])) <= start <= t[-1] + 1e-12:
+            raise ValueError(f"start: must lie in [t_anchor, {t[-1]}] s = [{t[k_a]}, {t[-1]}], the record "
+                             f"from the anchor on, got {start}")
+        k_s = int(np.argmax(t >= start - 1e-9 * max(1.0, abs(start))))
+    W = max(1, int(round(lock_window / float(np.median(dts))))) if dts.size else 1
+    from statistics import NormalDist
+    z_lock = NormalDist().inv_cdf(1.0 - lock_p)
     x_hat = _kkl_estimate(system, t, y, x_hat, observer)
     if x_hat.ndim == 2:
         x_hat = x_hat[None]
@@ -306,7 +369,8 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         nis = (w * w).sum(-1)
         ll = -0.5 * (nis + 2 * torch.log(torch.diagonal(Ls, dim1=1, dim2=2)).sum(-1) + n_valid * log2pi)
         ok = (info_s == 0) & (info_p == 0) & torch.isfinite(ll + x.sum(-1) + P.sum((-2, -1)))
-        return x, P, Lp, ll, nis / (n_valid.clamp(min=1) if some_bad[k] else n_valid), ok
+        n_valid = n_valid if some_bad[k] else torch.full((BH,), n_valid, **dd)
+        return x, P, Lp, ll, nis, n_valid, ok
 
     def per_record(flag):               # (BH,) → (B,): any filter of the record
         return flag.reshape(B, H).any(-1)
@@ -324,6 +388,12 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     nis_out = torch.zeros((B, T), **dd)
     dist = torch.zeros((B, T), **dd)
     x_nom = torch.full((B, T, n_x), float("nan"), **dd)
+    wnis_out = torch.zeros((B, T), **dd)
+    tested_out = torch.zeros((B, T), dtype=torch.int8, device=dev)
+    ring = torch.zeros((BH, W), **dd)          # each filter's NIS of its last W updates
+    ring_n = torch.zeros((BH, W), **dd)        # and its numbers of valid readings
+    n_upd = torch.zeros(B, dtype=torch.long, device=dev)    # updates since the anchor or last restart
+    rec0 = torch.arange(B, device=dev) * H
     cause = torch.zeros((B, T), dtype=torch.int8, device=dev)
     g = torch.zeros((B, n_y), **dd)
     none = torch.zeros(B, dtype=torch.bool, device=dev)
@@ -335,18 +405,28 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
             x, P = predict(f, x, P, Lp, dt, n_x, q_inflation * (sigma_w * dt) ** 2 + jitter,
                            q_bias * dt + jitter)
             broken = per_record(~torch.isfinite(x.sum(-1) + P.sum((-2, -1))))
-            d = wrap_where(x[::H, u_idx] - Xk[:, k, u_idx], *wrap_u)
-            Lm, info_m = torch.linalg.cholesky_ex(P[::H][:, u_idx[:, None], u_idx] + Pk_u)
+            gmax, lead = g.max(-1)
+            j_star = torch.where(gmax > lead_glr, lead + 1, 0)                      # (B,)
+            idx = rec0 + j_star
+            d = wrap_where(x[idx][:, u_idx] - Xk[:, k, u_idx], *wrap_u)
+            Lm, info_m = torch.linalg.cholesky_ex(P[idx][:, u_idx[:, None], u_idx] + Pk_u)
             v = torch.linalg.solve_triangular(Lm, d[..., None], upper=False)[..., 0]
             d2 = (v * v).sum(-1)
             broken = broken | (info_m != 0) | ~torch.isfinite(d2)
-            lock = ~broken & (d2 > reanchor_k ** 2)
+            N_w, nu_w = ring.sum(-1)[idx], ring_n.sum(-1)[idx]
+            full = n_upd >= W
+            a = 2.0 / (9.0 * nu_w.clamp(min=1.0))
+            q_w = nu_w * (1.0 - a + z_lock * a.sqrt()) ** 3                          # χ²_ν quantile
+            incons = full & (N_w > q_w)
+            lock = ~broken & incons & (d2 > reanchor_k ** 2)
             dist[:, k] = torch.where(broken, 0.0, d2).sqrt()
+            wnis_out[:, k] = torch.where(full, N_w / nu_w.clamp(min=1.0), 0.0)
+            tested_out[:, k] = j_star.to(torch.int8)
             fresh = broken | lock
             if bool(fresh.any()):
                 cause[:, k] = torch.where(broken, 2, torch.where(lock, 1, 0)).to(torch.int8)
                 x, P, Lp = restart(x, P, Lp, k, fresh)
-        x, P, Lp, ll, nis, ok = update(x, P, k)
+        x, P, Lp, ll, nis, n_valid, ok = update(x, P, k)
         failed = per_record(~ok)        # the update broke: restart from the anchor, without this sample
         if bool(failed.any()):
             x, P, Lp = restart(x, P, Lp, k, failed)
@@ -354,15 +434,23 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                 cause[:, k] = torch.where(failed & (cause[:, k] == 0), 2, cause[:, k]).to(torch.int8)
             fresh = fresh | failed
             ll, nis = torch.nan_to_num(ll), torch.nan_to_num(nis)
+        slot = (k - k_a) % W
+        ring[:, slot], ring_n[:, slot] = nis, n_valid
+        n_upd = n_upd + 1
         ll = ll.reshape(B, H)
         lam = ll[:, 1:] - ll[:, :1]
-        g = torch.clamp(g + lam, min=0.0)
-        nis = nis[::H]
+        if k >= k_s:
+            g = torch.clamp(g + lam, min=0.0)
+        nis = nis[::H] / n_valid[::H].clamp(min=1.0)
         if bool(fresh.any()):
             ll = torch.where(fresh[:, None], 0.0, ll)
             lam = torch.where(fresh[:, None], 0.0, lam)
             g = torch.where(fresh[:, None], 0.0, g)
             nis = torch.where(fresh, 0.0, nis)
+            rf = fresh.repeat_interleave(H)
+            ring = torch.where(rf[:, None], 0.0, ring)
+            ring_n = torch.where(rf[:, None], 0.0, ring_n)
+            n_upd = torch.where(fresh, 0, n_upd)
         glr[:, k], llr[:, k], loglik[:, k], nis_out[:, k] = g, lam, ll, nis
         x_nom[:, k] = x[::H, :n_x]
 
@@ -371,9 +459,10 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
               for k, b in sorted((k, b) for b, k in zip(*np.nonzero(cause_np)))]
     out = HybridResult(t=t, anchor=k_a, glr=glr.cpu().numpy(), llr=llr.cpu().numpy(),
                        loglik=loglik.cpu().numpy(), nis=nis_out.cpu().numpy(), distance=dist.cpu().numpy(),
-                       x_nominal=x_nom.cpu().numpy(), cause=cause_np, reanchors=events)
+                       x_nominal=x_nom.cpu().numpy(), cause=cause_np, reanchors=events,
+                       window_nis=wnis_out.cpu().numpy(), tested=tested_out.cpu().numpy(), start=k_s)
     if squeeze:
-        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause"):
+        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested"):
             setattr(out, name, getattr(out, name)[0])
     return out
 
