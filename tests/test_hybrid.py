@@ -240,6 +240,15 @@ def good_args():
     ({"bias_rate": 0.0}, "bias_rate"),
     ({"q_inflation": 0.0}, "q_inflation"),
     ({"filter": "pf"}, "filter"),
+    ({"lock_window": 0.0}, "lock_window"),
+    ({"lock_p": 0.0}, "lock_p"),
+    ({"lock_p": 1.0}, "lock_p"),
+    ({"lead_glr": -1.0}, "lead_glr"),
+    ({"lead_glr": np.inf}, "lead_glr"),
+    ({"start": 0.5}, "start"),
+    ({"start": -1.0}, "start"),
+    ({"start": 0.05}, "start"),          # before the anchor (0.1 s): no filter runs there yet
+    ({"start": "soon"}, "start"),
     ({"t_anchor": 0.49}, "t_anchor"),
     ({"t_anchor": -1.0}, "t_anchor"),
     ({"y": np.zeros((2, 49, 1))}, "y"),
@@ -327,3 +336,73 @@ def test_the_bank_runs_on_the_rossler_system():
     r = hybrid_bank(s, recs[0]["t"], np.stack([q["y"] for q in recs]), x_hat, t_anchor=1.0, x0_sd=0.05)
     assert r.glr[0].max() < THRESHOLD / 2 and not r.reanchors
     assert r.glr[1].max() > THRESHOLD and r.isolate()[1, -1] == 2
+
+
+# --------------------------------------------------------------------------- the lock test
+def test_a_locked_filter_is_not_reanchored_when_only_the_kkl_wanders(kuramoto_bank):
+    """A fault-free record, the filter locked: the KKL estimate makes a 2-rad excursion on every
+    unmeasured phase for 1 s. The filter's own innovations stay consistent, so the bank does not follow
+    the KKL: no restart, and the GLR is the one of the undisturbed KKL, bit for bit. The KKL does
+    disagree far beyond k (the disagreement alone, the old rule, would have restarted it)."""
+    s = kuramoto()
+    rec = simulate_case(s, [], sigma=0.02, seed=20, t_end=T_END)
+    t = rec["t"]
+    un = [j for j in range(s.n_x) if j not in s.measured]
+    x_hat = rec["x"] + np.random.default_rng(5).normal(0.0, 0.05, rec["x"].shape)
+    wander = x_hat.copy()
+    k0, k1 = int(np.argmax(t >= 3.0)), int(np.argmax(t >= 4.0))
+    wander[k0:k1, un] += 2.0
+    a = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=T_ANCHOR, x0_sd=0.05)
+    b = hybrid_bank(s, t, rec["y"], wander, t_anchor=T_ANCHOR, x0_sd=0.05)
+    assert not a.reanchors and not b.reanchors
+    assert b.distance[k0:k1].max() > 8.0 * 3
+    np.testing.assert_array_equal(b.glr, a.glr)
+    np.testing.assert_array_equal(b.x_nominal[k0:], a.x_nominal[k0:])
+    assert b.window_nis[k0:k1].max() < 1.3
+
+
+def test_a_bias_fault_does_not_restart_the_bank_once_its_hypothesis_leads():
+    """A 0.5 bias on sensor 3, and a KKL that the fault drags 1 rad off on the unmeasured phases from the
+    onset on. The nominal filter is then inconsistent and far from the KKL, but the lock test tests the
+    leading hypothesis's filter, which explains the readings: no restart, the fault's evidence keeps
+    growing, and it isolates sensor 3. Testing the nominal filter instead (``lead_glr`` never reached)
+    restarts the bank and erases the evidence."""
+    s = kuramoto()
+    rec = simulate_case(s, [{"kind": "bias", "sensor": 3, "onset": ONSET, "magnitude": 0.5}], sigma=0.02,
+                        seed=23, t_end=T_END)
+    t = rec["t"]
+    onset = int(np.argmax(t >= ONSET))
+    un = [j for j in range(s.n_x) if j not in s.measured]
+    x_hat = rec["x"] + np.random.default_rng(7).normal(0.0, 0.05, rec["x"].shape)
+    x_hat[onset:, un] += 1.0
+    r = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=T_ANCHOR, x0_sd=0.05)
+    assert not r.reanchors
+    assert (r.tested[onset + 5:] == 3).all()
+    assert r.distance[onset + 5:].max() > 8.0
+    assert r.window_nis[onset + 5:].max() < 1.3
+    assert r.glr[-1].max() > 10 * THRESHOLD and r.isolate()[-1] == 3
+    nominal = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=T_ANCHOR, x0_sd=0.05, lead_glr=1e12)
+    assert nominal.reanchors and all(e.sample > onset for e in nominal.reanchors)
+    assert nominal.glr[-1].max() < r.glr[-1].max() / 2
+
+
+def test_start_begins_the_cusum_and_leaves_the_rest_alone(kuramoto_bank):
+    """``start``: g is 0 before it and the CUSUM of the same λ from it on; the filters, λ and restarts do
+    not depend on it; the default is the anchor."""
+    t, r = kuramoto_bank
+    assert r.start == r.anchor
+    s = kuramoto()
+    recs = [simulate_case(s, f, sigma=0.02, seed=20 + i, t_end=T_END) for i, f in enumerate(FAULTS)]
+    x = np.stack([q["x"] for q in recs])
+    x_hat = x + np.random.default_rng(5).normal(0.0, 0.05, x.shape)
+    late = hybrid_bank(s, t, np.stack([q["y"] for q in recs]), x_hat, t_anchor=T_ANCHOR, x0_sd=0.05,
+                       start=3.0)
+    k_s = int(np.argmax(t >= 3.0))
+    assert late.start == k_s
+    np.testing.assert_array_equal(late.llr, r.llr)
+    np.testing.assert_array_equal(late.x_nominal, r.x_nominal)
+    assert np.all(late.glr[:, :k_s] == 0)
+    g = np.zeros(late.glr.shape[::2])
+    for k in range(k_s, t.size):
+        g = np.maximum(0.0, g + late.llr[:, k])
+        np.testing.assert_allclose(late.glr[:, k], g, rtol=1e-12, atol=1e-12)

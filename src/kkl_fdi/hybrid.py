@@ -32,11 +32,16 @@ takes its start, and its restarts, from the KKL estimate x̂ and its evidence fr
     test while a g^i leads, because a lost lock can make some g^i grow too: suspension would then
     never re-anchor.) ``lead_glr`` = 5 lies below every threshold measured (≥ 10 on 30-s records), so
     a hypothesis leads before it is detected;
-  - inconsistent: the windowed NIS of filter j*, N_k = Σ_{m=k−W}^{k−1} ν_mᵀ S_m⁻¹ ν_m over its last W
-    updates (``lock_window`` s, W = round(lock_window / median δ) samples), exceeds the (1 − ``lock_p``)
+  - inconsistent: the windowed NIS of filter j*, N_k = Σ_{m=k−W}^{k−1} min(ν_mᵀ S_m⁻¹ ν_m, c n_m) over
+    its last W updates (``lock_window`` s, W = round(lock_window / median δ) samples; n_m its valid
+    readings at sample m, c = :data:`NIS_CLIP`), exceeds the (1 − ``lock_p``)
     quantile of χ² with ν = the number of valid readings in the window (Wilson–Hilferty's
     approximation, ν(1 − 2/(9ν) + z√(2/(9ν)))³ with z = Φ⁻¹(1 − lock_p), relative error < 10⁻³ for
-    ν ≥ 50). For a consistent filter each test fires with probability about ``lock_p``;
+    ν ≥ 50). For a consistent filter each test fires with probability at most about ``lock_p``
+    (clipping only lowers N_k; c = 2, so a sample counts at most twice its expectation). The clip is
+    there because a lost lock shows as a persistent excess, while a step fault's first innovations,
+    before its own filter has absorbed the bias (about 10 samples for 0.5 rad on the Kuramoto network), are
+    two huge samples: clipped, they cannot make that filter look inconsistent;
   - the KKL disagrees: d_k² = δ_kᵀ (P_k + P_KKL)⁻¹ δ_k > k² (``reanchor_k``), with δ_k the wrapped
     difference x̂⁻_k − x̂_KKL(t_k) of filter j*'s unmeasured coordinates. (The measured coordinates are
     pinned by the readings in both estimates; a disagreement there is the signature of a sensor fault,
@@ -97,6 +102,8 @@ METHOD = "hybrid-glr"
 FILTERS = ("ukf", "ekf")
 #: Restart causes, in :class:`Reanchor` and :attr:`HybridResult.cause`'s codes 1 and 2.
 CAUSES = ("lock", "covariance")
+#: The lock test's cap on one sample's NIS, in units of its number of valid readings (module docstring).
+NIS_CLIP = 2.0
 
 
 @dataclass(frozen=True)
@@ -435,7 +442,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
             fresh = fresh | failed
             ll, nis = torch.nan_to_num(ll), torch.nan_to_num(nis)
         slot = (k - k_a) % W
-        ring[:, slot], ring_n[:, slot] = nis, n_valid
+        ring[:, slot], ring_n[:, slot] = torch.minimum(nis, NIS_CLIP * n_valid), n_valid
         n_upd = n_upd + 1
         ll = ll.reshape(B, H)
         lam = ll[:, 1:] - ll[:, :1]
