@@ -40,8 +40,8 @@ takes its start, and its restarts, from the KKL estimate x̂ and its evidence fr
     ν ≥ 50). For a consistent filter each test fires with probability at most about ``lock_p``
     (clipping only lowers N_k; c = 2, so a sample counts at most twice its expectation). The clip is
     there because a lost lock shows as a persistent excess, while a step fault's first innovations,
-    before its own filter has absorbed the bias (about 10 samples for 0.5 rad on the Kuramoto network), are
-    two huge samples: clipped, they cannot make that filter look inconsistent;
+    before its own filter has absorbed the bias, are a few large samples (about 10 for 0.5 rad on the
+    Kuramoto network, tests/test_hybrid.py): clipped, they cannot make that filter look inconsistent;
   - the KKL disagrees: d_k² = δ_kᵀ (P_k + P_KKL)⁻¹ δ_k > k² (``reanchor_k``), with δ_k the wrapped
     difference x̂⁻_k − x̂_KKL(t_k) of filter j*'s unmeasured coordinates. (The measured coordinates are
     pinned by the readings in both estimates; a disagreement there is the signature of a sensor fault,
