@@ -30,8 +30,9 @@ takes its start, and its restarts, from the KKL estimate x̂ and its evidence fr
     of the winning hypothesis explains a fault of its sensor, and a lock loss that no hypothesis
     explains still shows in its innovations. (We test the most likely filter rather than suspend the
     test while a g^i leads, because a lost lock can make some g^i grow too: suspension would then
-    never re-anchor.) ``lead_glr`` = 5 lies below every threshold measured (≥ 10 on 30-s records), so
-    a hypothesis leads before it is detected;
+    never re-anchor.) ``lead_glr`` = 5 lies below every threshold measured (the ceiling's is 10.7 on 30
+    fault-free 30-s records, 8.8 on 10 of them; perf/hybrid_anchor.py), so a hypothesis leads before it
+    is detected;
   - inconsistent: the windowed NIS of filter j*, N_k = Σ_{m=k−W}^{k−1} min(ν_mᵀ S_m⁻¹ ν_m, c n_m) over
     its last W updates (``lock_window`` s, W = round(lock_window / median δ) samples; n_m its valid
     readings at sample m, c = :data:`NIS_CLIP`), exceeds the (1 − ``lock_p``)
