@@ -493,12 +493,6 @@ class OnlineDetector:
         self.obs = det.obs.online(dt, nan_policy=nan_policy)
         self.state = det.state(dt)
 
-    def __getattr__(self, name):
-        if name in ("detection_time", "isolation_times", "invalid_times", "frozen_times", "lost_times",
-                    "n_samples", "n_missing", "dt"):
-            return getattr(self.__dict__["state"], name)
-        raise AttributeError(name)
-
     def step(self, t_k: float, y_k) -> OnlineStep:
         st = self.state
         t = np.array([float(t_k)])
@@ -516,6 +510,13 @@ class OnlineDetector:
 
     def summary(self) -> dict:
         return _summary(self.state)
+
+
+#: What an online detector reads from its stream state (first alarm times, counts, the sample spacing).
+STATE_FIELDS = ("detection_time", "isolation_times", "invalid_times", "frozen_times", "lost_times", "n_samples",
+                "n_missing", "dt")
+for _name in STATE_FIELDS:
+    setattr(OnlineDetector, _name, property(lambda self, _n=_name: getattr(self.state, _n)))
 
 
 def _summary(s, n_missing: int | None = None, n_samples: int | None = None) -> dict:
