@@ -406,3 +406,106 @@ def test_start_begins_the_cusum_and_leaves_the_rest_alone(kuramoto_bank):
     for k in range(k_s, t.size):
         g = np.maximum(0.0, g + late.llr[:, k])
         np.testing.assert_allclose(late.glr[:, k], g, rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ in the benchmark
+def _bench_spec(**kw):
+    from kkl_fdi import benchmark as bm
+    base = dict(sigma=0.02, t_end=9.0, n_seeds=1, n_fault_free=3, n_calib=3, kinds=["bias"],
+                magnitudes={"bias": [0.5]}, onset_range=(6.0, 6.5), window=2.5, multipliers=[1.0, 2.0],
+                methods=["geometry-cusum-r", "hybrid-glr", "hybrid-prior"])
+    return bm.BenchmarkSpec(**{**base, **kw})
+
+
+def test_the_benchmarks_hybrid_never_reads_the_truth(model):
+    """The hybrid's source is the same whether the records' true states are right or garbage; only the
+    scoring of its lock (off_lock) reads them. A bank that started from, or re-anchored on, the truth
+    would fail this."""
+    from kkl_fdi import benchmark as bm
+    from kkl_fdi.benchmark.grid import scenarios, simulate_records
+    _, obs = model
+    s, dt = obs.system, float(obs.meta["dt"])
+    spec = _bench_spec()
+    rows = scenarios(spec, s.n_y).iloc[:4]
+    t, y, x = simulate_records(s, spec, rows, dt, stream=2, n_total=len(rows))
+    anchor = {"geometry": np.full(s.n_x, 0.3)}
+    need = {"hy_geometry", "hy_prior"}
+    kw = dict(anchor=anchor, onset=rows["onset"].to_numpy(dtype=float))
+    a = bm.sources({"geometry": obs}, s, t, y, spec, need, x0=x[:, 0], truth=x, **kw)
+    rng = np.random.default_rng(3)
+    junk = x + rng.uniform(-3, 3, x.shape)
+    b = bm.sources({"geometry": obs}, s, t, y, spec, need, x0=junk[:, 0], truth=junk, **kw)
+    for name in ("hy_geometry", "hy_prior", "hy_geometry:restarts", "hy_prior:restarts"):
+        np.testing.assert_array_equal(a[name], b[name])
+    assert a["hy_geometry"].shape == y.shape and a["hy_geometry"][:, t < bm.HYBRID["start"] - 1e-9].max() == 0.0
+    assert not np.array_equal(a["hy_prior:off_lock"], b["hy_prior:off_lock"]) or \
+        not np.array_equal(a["hy_geometry:off_lock"], b["hy_geometry:off_lock"])
+
+
+def test_the_hybrid_runs_in_the_benchmark_with_its_anchor_and_lock_counts(model):
+    from kkl_fdi import benchmark as bm
+    _, obs = model
+    s, dt = obs.system, float(obs.meta["dt"])
+    spec = _bench_spec()
+    res = bm.run_benchmark(s, {"geometry": obs}, spec, dt, progress=False)
+    cal = res["calibration"]
+    sd = np.asarray(cal["hybrid-glr"]["anchor"])
+    assert sd.shape == (s.n_x,) and np.all(sd > 0) and "anchor" not in cal["hybrid-prior"]
+    d = res["decisions"]
+    hy = d[d["method"] == "hybrid-glr"]
+    assert hy["restarts"].notna().all() and hy["off_lock"].isin([0.0, 1.0]).all()
+    assert d.loc[d["method"] == "geometry-cusum-r", "restarts"].isna().all()
+    assert "hybrid-glr" in res["timing"]["sources"] or "hy_geometry" in res["timing"]["sources"]
+    lt = bm.lock_table(d)
+    assert set(lt["method"]) == {"hybrid-glr", "hybrid-prior"}
+    assert (lt["fault-free records"] == spec.n_fault_free).all()
+    m = bm.matched_delays(bm.with_classes(d), ["hybrid-glr", "geometry-cusum-r"], reference="hybrid-glr",
+                          resolution=dt)
+    assert set(m["method"]) <= {"hybrid-glr", "geometry-cusum-r"}
+    ref = m[m["method"] == "hybrid-glr"]
+    assert ((ref["ratio"] == 1.0) | ref["ratio"].isna()).all()
+    view = bm.matched_view(m)
+    assert ("hybrid-glr", "detected") in view.columns
+
+
+def test_the_calibration_keeps_the_hybrids_anchor(model, tmp_path):
+    from kkl_fdi import benchmark as bm
+    _, obs = model
+    s, dt = obs.system, float(obs.meta["dt"])
+    spec = _bench_spec(methods=["hybrid-glr"])
+    part = bm.calibrate_run(s, {"geometry": obs}, spec, dt)
+    bm.save_calibration(part, tmp_path / "cal.json", spec)
+    back = bm.load_calibration(tmp_path / "cal.json", spec)["calibration"]
+    np.testing.assert_allclose(back["hybrid-glr"]["anchor"], part["calibration"]["hybrid-glr"]["anchor"])
+
+
+def test_anchor_sd_is_the_wrapped_rmse_at_the_anchor():
+    from kkl_fdi import kuramoto
+    from kkl_fdi.hybrid import anchor_sd
+    s = kuramoto()
+    t = np.linspace(0.0, 3.0, 31)
+    x = np.zeros((4, t.size, s.n_x))
+    xh = x.copy()
+    xh[:, :, 7] = 2 * np.pi + 0.1           # a whole turn off: wrapped, 0.1
+    xh[:, 10, 8] = [0.3, -0.3, 0.3, -0.3]
+    sd = anchor_sd(s, t, xh, x, 1.0)
+    assert sd[7] == pytest.approx(0.1) and sd[8] == pytest.approx(0.3) and sd[0] == pytest.approx(1e-3)
+    with pytest.raises(ValueError, match="^t_anchor"):
+        anchor_sd(s, t, xh, x, 5.0)
+    with pytest.raises(ValueError, match="^x_hat"):
+        anchor_sd(s, t, xh[:, :5], x, 1.0)
+
+
+def test_off_lock_looks_only_between_start_and_onset():
+    from kkl_fdi import kuramoto
+    from kkl_fdi.hybrid import off_lock
+    s = kuramoto()
+    t = np.linspace(0.0, 10.0, 101)
+    x = np.zeros((3, t.size, s.n_x))
+    xn = x.copy()
+    xn[:, 80:, 6] = 1.5                     # off by 1.5 rad from 8 s on
+    xn[:, :, 0] = 3.0                       # a measured coordinate never counts
+    got = off_lock(s, xn, x, t, 2.0, np.array([np.nan, 5.0, 9.0]))
+    assert got.tolist() == [True, False, True]
+    xn[:, 80:, 6] = 2 * np.pi               # a whole turn is no error
+    assert not off_lock(s, xn, x, t, 2.0).any()

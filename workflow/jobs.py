@@ -334,7 +334,9 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         bp = {k: merged[k] for k in K["bench"]}
         # a run that names its methods waits only for the observers they need (the ceiling's run needs no bank)
         uses_bank = not merged["methods"] or any(m.startswith("bank") for m in merged["methods"])
-        models = obs + (bank if uses_bank else []) + (list(extra_models) if not merged["methods"] else [])
+        from kkl_fdi.benchmark import SLOW
+        uses_slow = not merged["methods"] or any(m.startswith(SLOW) for m in merged["methods"])
+        models = obs + (bank if uses_bank else []) + (list(extra_models) if uses_slow else [])
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
                   params=bp, reads=setup + models, writes=calib,
                   records=int(merged["n_calib"])), where
@@ -557,8 +559,10 @@ def estimate_seconds(job: Job) -> float:
         return 5 + 0.08 * p["epochs"] * 50 * p["hidden"] / 250
     if job.kind == "train_bank":
         return 5 + 0.015 * p["epochs"] * p["max_samples"] / 1000 * p["hidden"] / 250
-    if job.kind in ("bench_calib", "bench_chunk"):      # the ceiling's bank of filters: about 0.3 s a record
-        return 3 + (0.13 + (0.3 if "ceiling" in (p.get("methods") or []) else 0.0)) * job.records
+    if job.kind in ("bench_calib", "bench_chunk"):      # each bank of filters (ceiling, hybrids): ~0.4 s a record
+        from kkl_fdi.benchmark import ON_REQUEST
+        banks = sum(m in ON_REQUEST for m in (p.get("methods") or []))
+        return 3 + (0.13 + 0.4 * banks) * job.records
     if job.kind == "long_part":            # records = samples: simulation and detection, ~10 µs each
         return 3 + 1e-5 * job.records
     if job.kind == "limit":

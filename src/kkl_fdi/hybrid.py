@@ -515,3 +515,67 @@ def _ekf_predict(f, x, P, L, dt, n_x, q_state, q_bias):
     Pp = F @ P @ F.transpose(1, 2) + _process_noise(N, n, q_state, q_bias, x)
     xp = out.primal.reshape(N, n_x, n_x)[:, 0]
     return torch.cat([xp, x[:, n_x:]], 1), 0.5 * (Pp + Pp.transpose(1, 2))
+
+
+def anchor_sd(system, t, x_hat, x, t_anchor: float, floor: float = 1e-3) -> np.ndarray:
+    """The KKL's error standard deviation per state at ``t_anchor`` (n_x,): the root mean square over
+    records of x̂(t_anchor) − x(t_anchor), wrapped to (−π, π] in the periodic coordinates, at least
+    ``floor``. ``x_hat``, ``x`` (B, T, n_x): the KKL estimate and the truth of *fault-free calibration*
+    records (simulations, whose truth is known); this is how the bank's ``x0_sd`` is measured once, like a
+    threshold, and it never comes from the records the bank is run on."""
+    from .utils import wrap
+    t = np.asarray(t, dtype=np.float64)
+    x_hat, x = np.asarray(x_hat, dtype=np.float64), np.asarray(x, dtype=np.float64)
+    if x_hat.shape != x.shape or x.ndim != 3 or x.shape[1:] != (t.size, system.n_x):
+        raise ValueError(f"x_hat: expected the shape of x, (B, {t.size}, {system.n_x}), got {x_hat.shape} "
+                         f"and {x.shape}")
+    if not t[0] - 1e-12 <= float(t_anchor) <= t[-1]:
+        raise ValueError(f"t_anchor: must lie in [{t[0]}, {t[-1]}] s, got {t_anchor}")
+    k = int(np.argmax(t >= float(t_anchor) - 1e-9 * max(1.0, abs(float(t_anchor)))))
+    e = x_hat[:, k] - x[:, k]
+    per = periodic_coordinates(system)
+    e[:, per] = wrap(e[:, per])
+    return np.maximum(np.sqrt((e ** 2).mean(0)), floor)
+
+
+def prior_start(system, t, y, sigma_v: float = 0.02):
+    """The bank's start without a KKL observer (the benchmark's ``hybrid-prior`` row): (x_hat, P0) with
+    x_hat (B, T, n_x) constant in time, the measured coordinates at the first readings and the others at
+    the centre of the system's box, and P0 their variances σ_v² and (hi − lo)²/12 (the box's uniform
+    variance), as :func:`kkl_fdi.ukf.ukf` starts from the prior. Re-anchoring on it goes back to the
+    prior, whose covariance is so wide that the lock test's distance hardly ever exceeds k: this row
+    shows what the bank does with nothing to go back to."""
+    y = np.asarray(y, dtype=np.float64)
+    if y.ndim == 2:
+        y = y[None]
+    lo, hi = system.box
+    meas = list(system.measured)
+    x0 = np.full((y.shape[0], system.n_x), 0.5 * (lo + hi))
+    first = np.where(invalid_readings(y[:, 0]), 0.5 * (lo + hi), y[:, 0])
+    x0[:, meas] = first
+    p = np.full(system.n_x, (hi - lo) ** 2 / 12.0)
+    p[meas] = float(sigma_v) ** 2
+    return np.repeat(x0[:, None], np.asarray(t).size, axis=1), np.diag(p)
+
+
+#: The nominal filter is off lock when it is this far (rad on a phase, the state's units otherwise) off
+#: the truth on an unmeasured coordinate (:func:`off_lock`).
+OFF_LOCK = 1.0
+
+
+def off_lock(system, x_nominal, x, t, t_from: float, t_until=None) -> np.ndarray:
+    """Per record (B,): whether the nominal filter's estimate is more than :data:`OFF_LOCK` off the truth
+    on an unmeasured coordinate (wrapped where periodic) at some sample in [``t_from``, ``t_until``)
+    (``t_until`` (B,), NaN or None: to the end; the benchmark passes the fault's onset, after which the
+    nominal filter is the wrong model). The truth only scores here; it never enters a bank."""
+    from .utils import wrap
+    t = np.asarray(t, dtype=np.float64)
+    un = [j for j in range(system.n_x) if j not in system.measured] or list(range(system.n_x))
+    per = periodic_coordinates(system)[un]
+    e = np.asarray(x_nominal, dtype=np.float64)[..., un] - np.asarray(x, dtype=np.float64)[..., un]
+    e[..., per] = wrap(e[..., per])
+    err = np.nan_to_num(np.abs(e), nan=0.0).max(-1)                               # (B, T)
+    until = np.full(err.shape[0], np.inf) if t_until is None else np.where(
+        np.isnan(np.asarray(t_until, dtype=np.float64)), np.inf, np.asarray(t_until, dtype=np.float64))
+    inside = (t[None] >= t_from - 1e-9) & (t[None] < until[:, None] - 1e-12)
+    return (np.where(inside, err, 0.0) > OFF_LOCK).any(-1)

@@ -195,7 +195,10 @@ def confusion_grid(dec: pd.DataFrame, methods, n_y: int, plot, ncol: int = 4):
 
 
 #: The methods that know the true model (the UKFs: their sources need no trained model); the others learn it.
-MODEL_BASED = tuple(m for m in METHODS if all(_model_of(s) is None for s in METHODS[m][:2]))
+#: The bank started from the prior (``hybrid-prior``) knows the model too, but it is the hybrid's
+#: comparison row, not a candidate for the ceiling of :func:`against_ceiling`.
+MODEL_BASED = tuple(m for m in METHODS if all(_model_of(s) is None for s in METHODS[m][:2])
+                    and m != "hybrid-prior")
 
 
 def time_to_detection(delays, detected) -> float:
@@ -236,3 +239,150 @@ def against_ceiling(dec: pd.DataFrame, kkl: str, multiplier: float = 1.0, factor
                      "kkl time to detection": tk, "ceiling time to detection": tc, "ratio": ratio,
                      "within": bool(tk <= factor * max(tc, resolution)) if np.isfinite(tc) else None})
     return pd.DataFrame(rows)
+
+
+def median_interval(x, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """A percentile-bootstrap interval (``level``) for the median of ``x`` (NaN dropped; (NaN, NaN) when
+    fewer than 2 values remain). Seeded: the same data give the same interval."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return (np.nan, np.nan)
+    rng = np.random.default_rng(seed)
+    med = np.median(x[rng.integers(0, x.size, (n_boot, x.size))], axis=1)
+    a = (1.0 - level) / 2.0
+    return (float(np.quantile(med, a)), float(np.quantile(med, 1.0 - a)))
+
+
+def matched_delays(dec: pd.DataFrame, methods, target_fa: float = 0.0, reference: str = "ceiling",
+                   level: float = 0.95, resolution: float = 0.0) -> pd.DataFrame:
+    """The methods at a matched false-alarm rate, per fault kind and magnitude, with intervals (the
+    comparison of issue 24, item 5).
+
+    Each method is taken at its operating point for ``target_fa`` (:func:`operating_points`: the
+    smallest threshold multiplier of the sweep with at most that fraction of the fault-free evaluation
+    runs alarming). There, per cell: the runs, detection rate with its Wilson interval, the median delay
+    of the detected faults with a bootstrap interval (:func:`median_interval`), the isolation accuracy,
+    the records in which a healthy sensor is isolated, the time to detection (:func:`time_to_detection`:
+    misses count as never), and ``ratio``, that time over ``reference``'s in the same cell (both at their
+    own operating points, both taken as at least ``resolution``, one sample spacing, as in
+    :func:`against_ceiling`; +∞ when only the reference's is finite, NaN when neither is). A method with
+    no multiplier that meets the target is left out, and listed in the frame's ``attrs['unmatched']``."""
+    d = dec.copy()
+    if "class" not in d:
+        d = with_classes(d)
+    methods = [m for m in methods if m in set(d["method"])]
+    pts = operating_points(d[d["method"].isin(methods)], targets=(target_fa,))
+    mult, unmatched = {}, []
+    for m in methods:
+        p = pts[pts["method"] == m]
+        if p.empty or not np.isfinite(p["multiplier"].iloc[0]):
+            unmatched.append(m)
+        else:
+            mult[m] = float(p["multiplier"].iloc[0])
+    rows = []
+    for m, k in mult.items():
+        x = d[(d["method"] == m) & (d["multiplier"] == k)]
+        free = x[x["kind"] == "none"]
+        for (kind, mag), g in x[x["kind"] != "none"].groupby(["kind", "magnitude"], sort=False):
+            det = g[g["detected"]]
+            n, k_d = len(g), len(det)
+            rows.append({"method": m, "multiplier": k, "fa_runs": free["fa"].mean(),
+                         "fa_95ci": wilson(int(free["fa"].sum()), len(free)), "kind": kind, "magnitude": mag,
+                         "runs": n, "detection": k_d / n, "detection_95ci": wilson(k_d, n),
+                         "delay_median": det["delay"].median() if k_d else np.nan,
+                         "delay_95ci": median_interval(det["delay"], level),
+                         "isolation": float((g["isolated"] == g["sensor"]).mean()),
+                         "healthy_isolated": int(((g["isolated"] != g["sensor"]) & (g["isolated"] > 0)).sum()),
+                         "time_to_detection": time_to_detection(g["delay"], g["detected"])})
+    out = pd.DataFrame(rows)
+    if len(out) and reference in mult:
+        ref = out[out["method"] == reference].set_index(["kind", "magnitude"])["time_to_detection"]
+
+        def ratio(r):
+            tr = ref.get((r["kind"], r["magnitude"]), np.nan)
+            tm = r["time_to_detection"]
+            if not np.isfinite(tr):
+                return np.nan
+            return max(tm, resolution) / max(tr, resolution, 1e-12) if np.isfinite(tm) else np.inf
+        out["ratio"] = [ratio(r) for _, r in out.iterrows()]
+    out.attrs["unmatched"] = unmatched
+    return out
+
+
+def lock_table(dec: pd.DataFrame) -> pd.DataFrame:
+    """Per method with the hybrid banks' diagnostics (``restarts``, ``off_lock`` columns of the decisions):
+    on the fault-free runs and on the faulty runs before their onset, the records whose bank restarted,
+    the restarts in all, and the records whose nominal filter was off lock (more than
+    :data:`kkl_fdi.hybrid.OFF_LOCK` off the truth on an unmeasured coordinate after the CUSUM's start)."""
+    if "restarts" not in dec:
+        return pd.DataFrame()
+    d = dec[(dec["multiplier"] == dec["multiplier"].iloc[0]) & dec["restarts"].notna()]
+    rows = []
+    for m, g in d.groupby("method", sort=False):
+        free = g[g["kind"] == "none"]
+        rows.append({"method": m, "records": len(g), "fault-free records": len(free),
+                     "records restarted": int((g["restarts"] > 0).sum()), "restarts": int(g["restarts"].sum()),
+                     "fault-free off lock": int(free["off_lock"].sum()),
+                     "off lock (all, before onset)": int(g["off_lock"].sum())})
+    return pd.DataFrame(rows)
+
+
+def matched_view(hy: pd.DataFrame) -> pd.DataFrame:
+    """:func:`matched_delays` as a page shows it: one row per fault kind and magnitude, per method the
+    detection rate and the median delay with their 95 % intervals and the ratio to the reference, as text
+    ("never" where nothing was detected)."""
+    def pct(p, ci):
+        return f"{100 * p:.0f} % [{100 * ci[0]:.0f}–{100 * ci[1]:.0f}]"
+
+    def sec(d, ci):
+        if not np.isfinite(d):
+            return "never"
+        return f"{d:.2f} s" + (f" [{ci[0]:.2f}–{ci[1]:.2f}]" if np.all(np.isfinite(ci)) else "")
+
+    def rat(x):
+        return "–" if not np.isfinite(x) and not np.isinf(x) else ("∞" if np.isinf(x) else f"{x:.1f}×")
+    cols = {}
+    for m, g in hy.groupby("method", sort=False):
+        g = g.set_index(["kind", "magnitude"])
+        cols[(m, "detected")] = [pct(r["detection"], r["detection_95ci"]) for _, r in g.iterrows()]
+        cols[(m, "median delay")] = [sec(r["delay_median"], r["delay_95ci"]) for _, r in g.iterrows()]
+        if "ratio" in g:
+            cols[(m, "× ref.")] = [rat(x) for x in g["ratio"]]
+        index = g.index
+    out = pd.DataFrame(cols, index=index)
+    out.columns = pd.MultiIndex.from_tuples(out.columns)
+    return out
+
+
+def hybrid_summary(hy: pd.DataFrame, dec: pd.DataFrame, hybrid: str = "hybrid-glr", kkl: str | None = None,
+                   prior: str = "hybrid-prior") -> dict:
+    """The numbers a page states about the hybrid (issue 24's goals), from :func:`matched_delays` ``hy``
+    (reference: the ceiling) and the decisions ``dec``: per method of ``hy``, ``within2``/``within12``
+    ("k of n": the cells where the ceiling's time to detection is finite and the method's is at most 2× or
+    1.2× it); ``smooth``/``abrupt``: detection and isolation of those classes at the matched operating
+    point; ``healthy``: faulty records in which a healthy sensor is isolated, of the detected ones; and
+    for the banks (:func:`lock_table`): records restarted and fault-free records off lock."""
+    d = dec if "class" in dec else with_classes(dec)
+    out = {}
+    for m, g in hy.groupby("method", sort=False):
+        r = g["ratio"] if "ratio" in g else pd.Series(dtype=float)
+        ok = r.notna()
+        k = float(g["multiplier"].iloc[0])
+        x = d[(d["method"] == m) & (d["multiplier"] == k) & (d["kind"] != "none")]
+        det = x[x["detected"]]
+        e = {"within2": f"{int((r[ok] <= 2.0 + 1e-9).sum())} of {int(ok.sum())}",
+             "within12": f"{int((r[ok] <= 1.2 + 1e-9).sum())} of {int(ok.sum())}",
+             "healthy": f"{int(((det['isolated'] != det['sensor']) & (det['isolated'] > 0)).sum())} of {len(det)}",
+             "multiplier": k}
+        for cls, name in ((SMOOTH, "smooth"), (ABRUPT, "abrupt")):
+            c = x[x["class"] == cls]
+            e[name] = (float(c["detected"].mean()) if len(c) else np.nan,
+                       float((c["isolated"] == c["sensor"]).mean()) if len(c) else np.nan, len(c))
+        out[m] = e
+    lt = lock_table(d)
+    for _, r in lt.iterrows():
+        out.setdefault(r["method"], {}).update(
+            restarted=f"{r['records restarted']} of {r['records']}",
+            ff_off_lock=f"{r['fault-free off lock']} of {r['fault-free records']}")
+    return out

@@ -18,6 +18,13 @@
   (:mod:`kkl_fdi.ukf`);
 * ``s_bank`` — s_i = |y_i − ŷ_i^{(i)}|, sensor i against its prediction by the KKL observer trained
   without it (:mod:`kkl_fdi.bank`);
+* ``hy_<variant>`` — the hybrid (:mod:`kkl_fdi.hybrid`): g_i of the same multi-hypothesis GLR from a bank
+  of bias-augmented UKFs with the true model, started at ``t_anchor`` from the KKL estimate of observer
+  ``variant`` (never from the record's initial state), with the KKL's error at the anchor, measured on
+  the calibration records, as its covariance, and re-anchored on the KKL estimate when it loses lock
+  (settings :data:`HYBRID`);
+* ``hy_prior`` — the same bank started from the prior (the box's centre), with nothing to re-anchor on:
+  what the learned observer buys is the difference between this source and ``hy_<variant>``;
 * ``glr_bank`` — the true-model ceiling: g_i, the CUSUM of the log-likelihood ratio of "sensor i is
   biased" against "no fault" from a bank of bias-augmented UKFs (:func:`kkl_fdi.ukf.bias_bank`, with
   the settings :data:`CEILING`). It is already a sequential test, so its rule is a threshold.
@@ -67,11 +74,14 @@ METHODS = {
     "bank": ("s_bank", "s_bank", "threshold"),
     "bank-cusum": ("s_bank", "s_bank", "cusum"),
     "ceiling": ("glr_bank", "glr_bank", "threshold"),
+    "hybrid-glr": ("hy_geometry", "hy_geometry", "threshold"),
+    "paper-hybrid-glr": ("hy_paper", "hy_paper", "threshold"),
+    "hybrid-prior": ("hy_prior", "hy_prior", "threshold"),
 }
 
 #: Methods a benchmark runs only when its ``methods`` name them: the ceiling costs about six UKFs per
 #: record, so the book runs it on a run of its own (notebooks/benchmark_runs.yml).
-ON_REQUEST = ("ceiling",)
+ON_REQUEST = ("ceiling", "hybrid-glr", "paper-hybrid-glr", "hybrid-prior")
 
 #: The ceiling's filters (:func:`kkl_fdi.ukf.bias_bank`). The ceiling is a bound: it knows the true model,
 #: the noise levels and, unlike any real detector, the record's initial state to within ``x0_sd`` rad, so
@@ -82,6 +92,15 @@ ON_REQUEST = ("ceiling",)
 #: out-fit it on fault-free runs (CUSUMs of several hundred). ``bias_rate``: each bias is a random walk of
 #: 0.05 per √s, so a bias of 0.1 is learned within seconds.
 CEILING = {"q_inflation": 1.0, "bias_rate": 0.05, "x0_sd": 0.02}
+
+#: The hybrid's settings (:func:`kkl_fdi.hybrid.hybrid_bank`; the noise levels are the benchmark's σ).
+#: Measured with perf/hybrid_anchor.py on the trained geometry observer (σ = 0.02, 30 fault-free and 30
+#: faulty records): anchored at 2 s with the 2-s error as its covariance, the bank's fault-free GLR maxima
+#: are those of the ceiling once its CUSUM starts at 5 s, past the anchor's transient (a CUSUM started at
+#: the anchor keeps what the transient left); re-anchoring at k = 8 standard deviations. ``start`` is the
+#: start of the CUSUM: before it the hybrid cannot alarm, so its monitored time is t_end − start, not
+#: t_end − t_start (its false-alarm rate per run is over that shorter time, which the page states).
+HYBRID = {"t_anchor": 2.0, "start": 5.0, "reanchor_k": 8.0, "bias_rate": 0.05}
 
 
 #: What each method is, for tables.
@@ -101,20 +120,34 @@ METHOD_LABELS = {
     "bank": "bank of KKL observers, threshold on s_i",
     "bank-cusum": "bank of KKL observers, CUSUM on s_i",
     "ceiling": "ceiling: bias-augmented UKF bank (true model), multi-hypothesis GLR",
+    "hybrid-glr": "hybrid: the ceiling's bank anchored on the geometry observer, re-anchored on lock loss",
+    "paper-hybrid-glr": "hybrid: the ceiling's bank anchored on the paper observer, re-anchored on lock loss",
+    "hybrid-prior": "the hybrid's bank started from the prior (no observer), nothing to re-anchor on",
 }
 
 
-def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device=None, x0=None) -> dict:
+def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device=None, x0=None,
+            anchor: dict | None = None, truth=None, onset=None) -> dict:
     """The residual sources named in ``needed`` for records y (B, T, n_y), as float32 arrays. ``x0``
-    (B, n_x): the records' true initial states, which only the ceiling (``glr_bank``) is given."""
+    (B, n_x): the records' true initial states, which only the ceiling (``glr_bank``) is given.
+    ``anchor``: {variant: x0_sd (n_x,)}, the KKL's error at the hybrid's anchor as measured on the
+    calibration records (:func:`anchor_errors`), for the ``hy_<variant>`` sources. ``truth`` (B, T, n_x):
+    the records' states, used only to score the hybrid banks (never given to one): each ``hy_*`` source
+    adds per-record diagnostics ``<source>:restarts`` (the bank's restarts after its anchor) and
+    ``<source>:off_lock`` (1 when the nominal filter is more than 1 rad off the truth on an unmeasured
+    phase between the CUSUM's start and ``onset`` (B,) s, NaN for a fault-free record;
+    :func:`kkl_fdi.hybrid.off_lock`)."""
     out = {}
     dt = float(t[1] - t[0])
+    kkl_x = {}
     for v in ("paper", "geometry", SLOW):
-        if not {f"r_{v}", f"dr_{v}", f"sm_{v}", f"m_{v}"} & set(needed):
+        if not {f"r_{v}", f"dr_{v}", f"sm_{v}", f"m_{v}", f"hy_{v}"} & set(needed):
             continue
         obs = models[v]
         d = obs.design.shift_vectors() if f"m_{v}" in needed else None
         est = obs.estimate(t, y, directions=None if d is None else d / np.linalg.norm(d, axis=1, keepdims=True))
+        if f"hy_{v}" in needed:
+            kkl_x[v] = est.x_hat
         e = y - est.y_hat
         r = np.abs(e)
         out[f"r_{v}"] = r.astype(np.float32)
@@ -139,6 +172,41 @@ def sources(models: dict, system, t, y, spec: BenchmarkSpec, needed: set, device
         start = max(1, int(np.argmax(t >= spec.t_start - 1e-12)))
         out["glr_bank"] = bias_bank(system, t, y, sigma_w=spec.sigma, sigma_v=spec.sigma, start=start, x0=x0,
                                     device=device, **CEILING)["glr"].astype(np.float32)
+    for name in sorted(n for n in needed if n.startswith("hy_")):
+        out.update(_hybrid_source(name, system, t, y, spec, kkl_x, anchor, truth, onset, device))
+    return out
+
+
+def _hybrid_source(name, system, t, y, spec, kkl_x, anchor, truth, onset, device) -> dict:
+    from ..hybrid import hybrid_bank, off_lock, prior_start
+    v = name.split("_", 1)[1]
+    if v == "prior":
+        x_hat, P0 = prior_start(system, t, y, spec.sigma)
+        kw = {"P0": P0, "t_anchor": float(t[0])}
+    else:
+        if not anchor or v not in anchor:
+            raise ValueError(f"anchor: the hybrid ({name}) needs the KKL's error at its anchor, measured on the "
+                             "calibration records (anchor_errors)")
+        x_hat, kw = kkl_x[v], {"x0_sd": np.asarray(anchor[v], dtype=np.float64), "t_anchor": HYBRID["t_anchor"]}
+    res = hybrid_bank(system, t, y, x_hat, sigma_w=spec.sigma, sigma_v=spec.sigma, device=device,
+                      start=HYBRID["start"], reanchor_k=HYBRID["reanchor_k"], bias_rate=HYBRID["bias_rate"], **kw)
+    out = {name: res.glr.astype(np.float32),
+           f"{name}:restarts": res.n_reanchors.astype(np.float32)}
+    if truth is not None:
+        out[f"{name}:off_lock"] = off_lock(system, res.x_nominal, truth, t, float(t[res.start]),
+                                           onset).astype(np.float32)
+    return out
+
+
+def anchor_errors(models: dict, system, t, y, x, needed) -> dict:
+    """{variant: x0_sd}: the KKL's error standard deviation at the hybrid's anchor (``HYBRID['t_anchor']``)
+    per state, measured on fault-free records with known truth ``x`` (the benchmark's calibration records),
+    for every ``hy_<variant>`` source in ``needed`` (:func:`kkl_fdi.hybrid.anchor_sd`)."""
+    from ..hybrid import anchor_sd
+    out = {}
+    for name in sorted(n for n in needed if n.startswith("hy_") and n != "hy_prior"):
+        v = name.split("_", 1)[1]
+        out[v] = anchor_sd(system, t, models[v].estimate(t, y).x_hat, x, HYBRID["t_anchor"]).tolist()
     return out
 
 
@@ -217,7 +285,7 @@ def _needed(methods) -> set:
 
 def _model_of(source: str) -> str | None:
     """The entry of ``models`` a residual source needs (None: the UKFs, which need only the system)."""
-    if source in ("nu_ukf", "glr_bank"):
+    if source in ("nu_ukf", "glr_bank", "hy_prior"):
         return None
     return "bank" if source == "s_bank" else source.split("_", 1)[1]
 

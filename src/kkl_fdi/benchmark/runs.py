@@ -14,7 +14,7 @@ from ..artifacts import atomic_write_bytes, atomic_write_json, config_difference
 from ..layout import benchmark_results, part_files
 from ..utils import default_device
 from .grid import BenchmarkSpec, calibration_rows, chunk_rows, scenarios, simulate_records, spec_from_dict
-from .rules import _model_of, calibrate, check_models, evaluate_method, sources, statistic
+from .rules import METHODS, _model_of, anchor_errors, calibrate, check_models, evaluate_method, sources, statistic
 
 
 def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=None) -> dict:
@@ -27,11 +27,26 @@ def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
     rows = calibration_rows(spec)
     t, y, x = simulate_records(system, spec, rows, dt, stream=1, n_total=spec.n_calib, device=dev)
     timing["simulate"] += time.perf_counter() - t0
-    src = _timed_sources(models, system, t, y, spec, need, dev, timing_src, x[:, 0])
+    t0 = time.perf_counter()
+    anchor = anchor_errors(models, system, t, y, x, need)     # the hybrid's x0_sd: the KKL's error at its anchor
+    if anchor:
+        timing_src["anchor"] = time.perf_counter() - t0
+    src = _timed_sources(models, system, t, y, spec, need, dev, timing_src, x[:, 0], anchor=anchor, truth=x,
+                         onset=np.full(len(rows), np.nan))
     timing["residuals"] = sum(timing_src.values())
     timing["sources"] = timing_src
     timing["n_records"] = int(spec.n_calib)
-    return {"calibration": calibrate(src, spec.methods, t, spec), "timing": timing, "dt": float(dt)}
+    cal = calibrate(src, spec.methods, t, spec)
+    for m in spec.methods:
+        v = METHODS[m][0].split("_", 1)[1]
+        if METHODS[m][0].startswith("hy_") and v in anchor:
+            cal[m]["anchor"] = anchor[v]
+    return {"calibration": cal, "timing": timing, "dt": float(dt)}
+
+
+def _anchors(cal: dict) -> dict:
+    """{variant: x0_sd} of the hybrid methods of a calibration (:func:`calibrate_run`)."""
+    return {c["D"]["source"].split("_", 1)[1]: c["anchor"] for c in cal.values() if "anchor" in c}
 
 
 def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dict, rows: pd.DataFrame,
@@ -51,7 +66,8 @@ def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dic
         t0 = time.perf_counter()
         t, y, x = simulate_records(system, spec, part, dt, stream=2, n_total=n_total, device=dev)
         timing["simulate"] += time.perf_counter() - t0
-        src = _timed_sources(models, system, t, y, spec, need, dev, timing_src, x[:, 0])
+        src = _timed_sources(models, system, t, y, spec, need, dev, timing_src, x[:, 0], anchor=_anchors(cal),
+                             truth=x, onset=part["onset"].to_numpy(dtype=np.float64))
         start = int(np.argmax(t >= spec.t_start - 1e-12))
         n_t = len(t)
         t0 = time.perf_counter()
@@ -60,6 +76,10 @@ def evaluate_rows(system, models: dict, spec: BenchmarkSpec, dt: float, cal: dic
             Iso = D if cal[m]["I"]["source"] == cal[m]["D"]["source"] else statistic(src, cal[m], "I", spec, start)
             dec = evaluate_method(D, Iso, cal[m]["D"]["h"], cal[m]["I"]["h"], t, part, spec)
             dec.insert(0, "method", m)
+            for diag in ("restarts", "off_lock"):       # the hybrid banks' per-record diagnostics
+                key = f"{cal[m]['D']['source']}:{diag}"
+                if key in src:
+                    dec[diag] = np.tile(src[key], len(spec.multipliers))
             decisions.append(dec)
         timing["decide"] += time.perf_counter() - t0
     timing["residuals"] = sum(timing_src.values())
@@ -107,15 +127,16 @@ def run_benchmark(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
     return gather(spec, system.n_y, cal, parts, dt)
 
 
-def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None):
+def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None, **extra):
     out = {}
     groups = {}
     for s in sorted(need):     # the sources of one KKL observer come from one pass of it, timed together
         model = _model_of(s)
-        groups.setdefault(model if model not in (None, "bank") else s, set()).add(s)
+        own = model in (None, "bank") or s.startswith("hy_")   # a hybrid bank is timed apart from its observer
+        groups.setdefault(s if own else model, set()).add(s)
     for key, group in groups.items():
         t0 = time.perf_counter()
-        got = sources(models, system, t, y, spec, group, device=dev, x0=x0)
+        got = sources(models, system, t, y, spec, group, device=dev, x0=x0, **extra)
         timing_src[key] = timing_src.get(key, 0.0) + time.perf_counter() - t0
         for name, a in got.items():     # a NaN statistic never crosses a threshold: a silent "no fault"
             if not np.all(np.isfinite(a)):
@@ -128,13 +149,15 @@ def _timed_sources(models, system, t, y, spec, need, dev, timing_src, x0=None):
 
 def _cal_to_json(cal: dict) -> dict:
     return {m: {"rule": c["rule"], **{role: {k: np.asarray(v).tolist() if k != "source" else v
-                                             for k, v in c[role].items()} for role in ("D", "I")}}
+                                             for k, v in c[role].items()} for role in ("D", "I")},
+                **({"anchor": list(map(float, c["anchor"]))} if "anchor" in c else {})}
             for m, c in cal.items()}
 
 
 def _cal_from_json(cal: dict) -> dict:
     return {m: {"rule": c["rule"], **{role: {k: (np.asarray(v, dtype=np.float64) if k != "source" else v)
-                                             for k, v in c[role].items()} for role in ("D", "I")}}
+                                             for k, v in c[role].items()} for role in ("D", "I")},
+                **({"anchor": list(c["anchor"])} if "anchor" in c else {})}
             for m, c in cal.items()}
 
 

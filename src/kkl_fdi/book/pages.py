@@ -69,3 +69,61 @@ def each(values: dict, fmt: str = "", unit: str = "") -> str:
         return parts[0]
     named = [f"{p} ({k})" for p, k in zip(parts, values)]
     return ", ".join(named[:-1]) + " and " + named[-1]
+
+
+#: The glued value of a part this build leaves out.
+NOT_RUN = "not run in this build"
+
+
+def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
+    """Glue notebook 11's numbers on the hybrid (``hy_*``) from :func:`kkl_fdi.benchmark.hybrid_summary`
+    ``hs``, :func:`kkl_fdi.benchmark.matched_delays` ``hy``, the ceiling run's results ``bench``, the best
+    KKL method ``kkl`` and the system (its measured coordinates); ``hs`` None: the build leaves the hybrid
+    out, and every value says so."""
+    from ..benchmark import HYBRID
+    keys = ("hy_anchor", "hy_anchor_sd", "hy_start", "hy_monitored", "hy_monitored_all", "hy_ff", "hy_fa_upper",
+            "hy_verdict")
+    if hs is None:
+        for k in keys[:-1]:
+            glue(k, NOT_RUN)
+        unmatched = set(hy.attrs.get("unmatched", ()))
+    if "hybrid-prior" in unmatched:
+        prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
+                      "alarms within the threshold sweep, so it has no row above")
+    else:
+        prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
+    glue("hy_verdict", "This build leaves the hybrid out (its ceiling run does not name `hybrid-glr`).")
+        return
+    spec = bench["spec"]
+    sd = np.asarray(bench["calibration"]["hybrid-glr"]["anchor"])
+    un = [j for j in range(sd.size) if system is None or j not in system.measured]
+    glue("hy_anchor", f"{HYBRID['t_anchor']:g}")
+    glue("hy_anchor_sd", f"{sd[un].min():.2f}–{sd[un].max():.2f}")
+    glue("hy_start", f"{HYBRID['start']:g}")
+    glue("hy_monitored", f"{spec['t_end'] - HYBRID['start']:g}")
+    glue("hy_monitored_all", f"{spec['t_end'] - spec['t_start']:g}")
+    fa = hy.drop_duplicates("method")
+    glue("hy_ff", int(bench["scenarios"]["kind"].eq("none").sum()))
+    glue("hy_fa_upper", f"{100 * max(ci[1] for ci in fa['fa_95ci']):.0f}")
+    h, c, p, k = (hs.get(m, {}) for m in ("hybrid-glr", "ceiling", "hybrid-prior", kkl))
+
+    def rates(e, cls):
+        det, iso, n = e.get(cls, (np.nan, np.nan, 0))
+        return f"{100 * det:.0f} / {100 * iso:.0f} %" if n else "–"
+    unmatched = set(hy.attrs.get("unmatched", ()))
+    if "hybrid-prior" in unmatched:
+        prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
+                      "alarms within the threshold sweep, so it has no row above")
+    else:
+        prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
+    glue("hy_verdict",
+         f"**At matched false-alarm rates, the hybrid is within 2× of the ceiling's time to detection in "
+         f"{h.get('within2', '–')} cells** of fault kind and magnitude where the ceiling finds most faults "
+         f"(within 1.2× in {h.get('within12', '–')}); the best KKL method, `{kkl}`, is within 2× in "
+         f"{k.get('within2', '–')}. Detected / isolated, smooth and growing faults: hybrid "
+         f"{rates(h, 'smooth')}, ceiling {rates(c, 'smooth')}, `{kkl}` {rates(k, 'smooth')}; abrupt faults: "
+         f"hybrid {rates(h, 'abrupt')}, ceiling {rates(c, 'abrupt')}, `{kkl}` {rates(k, 'abrupt')}. A healthy "
+         f"sensor is isolated in {h.get('healthy', '–')} of the hybrid's detected faulty records "
+         f"(`{kkl}`: {k.get('healthy', '–')}; ceiling: {c.get('healthy', '–')}). {prior_text}, and its nominal "
+         f"filter is off lock on {p.get('ff_off_lock', '–')} fault-free records (the hybrid's: "
+         f"{h.get('ff_off_lock', '–')}; the hybrid's bank restarted on {h.get('restarted', '–')} records).")
