@@ -428,15 +428,17 @@ def test_the_benchmarks_hybrid_never_reads_the_truth(model):
     spec = _bench_spec()
     rows = scenarios(spec, s.n_y).iloc[:4]
     t, y, x = simulate_records(s, spec, rows, dt, stream=2, n_total=len(rows))
-    anchor = {"geometry": np.full(s.n_x, 0.3)}
-    need = {"hy_geometry", "hy_prior"}
+    anchor = {"geometry": np.full(s.n_x, 0.3), "paper": np.full(s.n_x, 0.3)}
+    need = {"hy_geometry", "hy_prior", "hy_paper"}          # hy_paper: the route of a system without geometry
     kw = dict(anchor=anchor, onset=rows["onset"].to_numpy(dtype=float))
-    a = bm.sources({"geometry": obs}, s, t, y, spec, need, x0=x[:, 0], truth=x, **kw)
+    models = {"geometry": obs, "paper": obs}
+    a = bm.sources(models, s, t, y, spec, need, x0=x[:, 0], truth=x, **kw)
     rng = np.random.default_rng(3)
     junk = x + rng.uniform(-3, 3, x.shape)
-    b = bm.sources({"geometry": obs}, s, t, y, spec, need, x0=junk[:, 0], truth=junk, **kw)
+    b = bm.sources(models, s, t, y, spec, need, x0=junk[:, 0], truth=junk, **kw)
     for name in ("hy_geometry", "hy_prior", "hy_geometry:restarts", "hy_prior:restarts"):
         np.testing.assert_array_equal(a[name], b[name])
+    np.testing.assert_array_equal(a["hy_paper"], a["hy_geometry"])     # the same observer under either name
     assert a["hy_geometry"].shape == y.shape and a["hy_geometry"][:, t < bm.HYBRID["start"] - 1e-9].max() == 0.0
     assert not np.array_equal(a["hy_prior:off_lock"], b["hy_prior:off_lock"]) or \
         not np.array_equal(a["hy_geometry:off_lock"], b["hy_geometry:off_lock"])
@@ -509,3 +511,82 @@ def test_off_lock_looks_only_between_start_and_onset():
     assert got.tolist() == [True, False, True]
     xn[:, 80:, 6] = 2 * np.pi               # a whole turn is no error
     assert not off_lock(s, xn, x, t, 2.0).any()
+
+
+# ------------------------------------------------------------------------------ the front door
+@pytest.fixture(scope="module")
+def hybrid_model(model, tmp_path_factory):
+    """A copy of the small observer with the hybrid's thresholds, from a tiny calibration run."""
+    import shutil
+
+    from kkl_fdi import benchmark as bm
+    path, obs = model
+    d = tmp_path_factory.mktemp("hybrid") / "obs"
+    shutil.copytree(path, d)
+    spec = _bench_spec(methods=["hybrid-glr"], n_calib=3)
+    part = bm.calibrate_run(obs.system, {"geometry": obs}, spec, float(obs.meta["dt"]))
+    assert bm.save_hybrid_thresholds(part, spec, d).name == "thresholds_hybrid.json"
+    return d, obs
+
+
+def test_the_front_door_gives_the_hybrid_with_its_calibration(hybrid_model, tmp_path):
+    from kkl_fdi.fdi import Detector
+    from kkl_fdi.hybrid import HybridDetector
+    from kkl_fdi.scenario import simulate_case
+    d, obs = hybrid_model
+    det = Detector.from_saved(d, method="hybrid-glr")
+    assert isinstance(det, HybridDetector) and det.method == "hybrid-glr"
+    desc = det.describe()
+    assert desc["method"] == "hybrid-glr" and "not a rate per day" in desc["thresholds"]
+    assert len(desc["threshold_values"]["h"]) == obs.system.n_y
+    case = simulate_case(obs.system, [{"kind": "bias", "sensor": 3, "onset": 6.0, "magnitude": 1.0}], sigma=0.02,
+                         seed=2, t_end=9.0, dt=float(obs.meta["dt"]))
+    res = det.run(case["t"], case["y"])
+    assert res.detection_time is not None and res.detection_time >= 6.0
+    first = min(res.isolation_times, key=res.isolation_times.get)
+    assert first == 3
+    assert not res.detected[case["t"] < det.settings["start"] - 1e-9].any()
+    assert set(res.summary()) >= {"detected_at", "isolated", "reanchors", "samples"}
+    with pytest.raises(ValueError, match="^t:"):
+        det.run(case["t"][case["t"] < 4.0], case["y"][case["t"] < 4.0])
+    with pytest.raises(ValueError, match="^false_alarms_per_day"):
+        Detector.from_saved(d, method="hybrid-glr", false_alarms_per_day=1.0)
+
+
+def test_the_front_door_refuses_the_hybrid_without_its_calibration(model):
+    from kkl_fdi.fdi import Detector
+    with pytest.raises(ValueError, match="^method: hybrid-glr: .* no hybrid calibration"):
+        Detector.from_saved(model[0], method="hybrid-glr")
+
+
+def test_the_cli_runs_the_hybrid_on_a_file_and_refuses_a_stream(hybrid_model, model, tmp_path, capsys):
+    import io
+    import json
+
+    from kkl_fdi.cli import main
+    d, obs = hybrid_model
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    assert main(["simulate", "--fault", "kind=bias,sensor=2,onset=6,magnitude=1", "-o", str(src), "--model", str(d),
+                 "--t-end", "9"]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(src), "-o", str(out), "--model", str(d), "--method", "hybrid-glr"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    assert summ["method"] == "hybrid-glr" and summ["detected_at"] >= 6.0 and "2" in summ["isolated"]
+    assert isinstance(summ["reanchors"], list)
+    header = out.read_text().splitlines()[0].split(",")
+    n = obs.system.n_y
+    each = range(1, n + 1)
+    assert header == (["t"] + [f"g{i}" for i in each] + ["detected"] + [f"isolated{i}" for i in each] + ["restart"]
+                      + [f"invalid{i}" for i in each])
+    import sys
+    old = sys.stdin
+    sys.stdin = io.StringIO(src.read_text())
+    try:
+        assert main(["detect", "-", "--model", str(d), "--method", "hybrid-glr"]) == 2
+    finally:
+        sys.stdin = old
+    assert "--method: hybrid-glr decides a whole record" in capsys.readouterr().err
+    assert main(["detect", str(src), "-o", str(tmp_path / "x.csv"), "--model", str(model[0]),
+                 "--method", "hybrid-glr"]) == 2
+    err = capsys.readouterr().err
+    assert "--method: hybrid-glr" in err and "no hybrid calibration" in err and not (tmp_path / "x.csv").exists()

@@ -87,12 +87,19 @@ def test_tiny_build_makes_every_page_and_artefact(repo):
         assert (repo / "_build/html" / f"{page}.html").exists(), page
     import pandas as pd
 
-    from kkl_fdi.benchmark import METHODS, ON_REQUEST
+    from kkl_fdi.benchmark import METHODS
+    runs = {r["parameters"]["label"]: r["parameters"] for r in
+            yaml.safe_load((repo / "notebooks" / "benchmark_runs.yml").read_text())}
     dec = pd.read_csv(repo / J.ART / "benchmark" / "sigma_0.02_decisions.csv.gz")
-    assert set(dec["method"]) == set(METHODS) - set(ON_REQUEST)   # every method ran, on the same records
+    assert set(dec["method"]) == set(runs["sigma_0.02"]["methods"])   # every method it names ran, on the same records
     assert dec.groupby("method")["run"].nunique().nunique() == 1
-    ceil = pd.read_csv(repo / J.ART / "benchmark" / "ceiling_decisions.csv.gz")   # the ceiling's own run
-    assert "ceiling" in set(ceil["method"]) and ceil.groupby("method")["run"].nunique().nunique() == 1
+    ceil = pd.read_csv(repo / J.ART / "benchmark" / "ceiling_decisions.csv.gz")   # the ceiling's and the hybrid's run
+    assert set(ceil["method"]) == set(runs["ceiling"]["methods"])
+    assert ceil.groupby("method")["run"].nunique().nunique() == 1
+    # every method of the benchmark runs in one of the two, but the hybrid for systems without a geometry observer
+    assert set(METHODS) - {"paper-hybrid-glr"} <= set(dec["method"]) | set(ceil["method"])
+    assert {"restarts", "off_lock"} <= set(ceil.columns)
+    assert (repo / J.ART / "observers" / "geometry" / "thresholds_hybrid.json").exists()   # the front door's
     for chain, variants in (("kuramoto6", {"paper", "geometry"}), ("rossler", {"paper"})):
         obs = repo / J.ART / "systems" / chain / "observers"
         assert {p.name for p in obs.iterdir() if (p / "weights.pt").exists()} == variants

@@ -337,8 +337,9 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         from kkl_fdi.benchmark import SLOW
         uses_slow = not merged["methods"] or any(m.startswith(SLOW) for m in merged["methods"])
         models = obs + (bank if uses_bank else []) + (list(extra_models) if uses_slow else [])
+        hybrid = [thresholds_file(A, "geometry", "hybrid")] if "hybrid-glr" in (merged["methods"] or []) else []
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
-                  params=bp, reads=setup + models, writes=calib,
+                  params=bp, reads=setup + models, writes=calib + hybrid,
                   records=int(merged["n_calib"])), where
         n_jobs = bench_chunks(merged, n_y)
         from kkl_fdi.benchmark import BenchmarkSpec

@@ -1,6 +1,6 @@
 """``kkl-fdi`` command line.
 
-    kkl-fdi detect INPUT.csv -o OUTPUT.csv [--model DIR] [--method paper|cusum-r]
+    kkl-fdi detect INPUT.csv -o OUTPUT.csv [--model DIR] [--method paper|cusum-r|hybrid-glr]
                                                              residuals and FDI decisions for a record
     kkl-fdi detect - [--model DIR]                           a live stream on standard input
     kkl-fdi simulate --case a -o FILE.csv [--model DIR]      a Fig. 2 case as an input CSV
@@ -195,6 +195,8 @@ def cmd_detect(a) -> int:
         raise CLIError(f"--{e}") from None
     det = _detector(a)
     obs = det.obs
+    if det.method == "hybrid-glr":
+        return _detect_hybrid(a, obs, det)
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
     if a.output is None:
@@ -227,6 +229,43 @@ def cmd_detect(a) -> int:
     summ = state.summary()
     print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
+    return 0
+
+
+def _detect_hybrid(a, obs, det) -> int:
+    """``--method hybrid-glr`` on a file (:class:`kkl_fdi.hybrid.HybridDetector`): the bank runs over the
+    whole record, so the file is read at once (about 2·10³ samples/s on one CPU core), and a live stream is
+    refused. Output CSV: ``t, g1..g{n_y}, detected, isolated1..{n_y}, restart, invalid1..``; the summary
+    lists the restarts (re-anchors on the KKL estimate)."""
+    if str(a.input) == "-":
+        raise CLIError("--method: hybrid-glr decides a whole record (its filter bank runs over the file); a live "
+                       "stream ('-') needs paper or cusum-r")
+    if a.output is None:
+        raise CLIError("-o/--output: needed for a file")
+    p = Path(a.input)
+    if not p.exists():
+        raise CLIError(f"INPUT: {p} does not exist")
+    n = obs.system.n_y
+    with open(p) as fh:
+        reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
+        parts = list(_blocks(reader, fh, max(a.block, 2)))
+    if not parts or sum(b[0].size for b in parts) < 2:
+        raise CLIError(f"INPUT: {p} needs at least 2 samples")
+    t = np.concatenate([b[0] for b in parts])
+    y = np.concatenate([b[1] for b in parts])
+    try:
+        res = det.run(t, y)
+    except ValueError as e:
+        raise CLIError(f"INPUT: {p}: {e}") from None
+    header = (["t"] + [f"g{i}" for i in range(1, n + 1)] + ["detected"] + [f"isolated{i}" for i in range(1, n + 1)]
+              + ["restart"] + [f"invalid{i}" for i in range(1, n + 1)])
+    fmt = ["%.9g"] * (1 + n) + ["%d"] * (2 + 2 * n)
+    from .artifacts import atomic_open
+    with atomic_open(a.output, "w", guard=False) as w:
+        w.write(",".join(header) + "\n")
+        np.savetxt(w, np.column_stack([t, res.glr, res.detected.astype(int), res.isolated.astype(int),
+                                       res.restart.astype(int), res.invalid.astype(int)]), delimiter=",", fmt=fmt)
+    print(json.dumps({**res.summary(), **det.describe()}))
     return 0
 
 
@@ -398,8 +437,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--block", type=int, default=20000, help="samples decided at once (memory; any size "
                    "gives the same decisions)")
     d.add_argument("--model", help="observer folder (default: the observer the book build trained)")
-    d.add_argument("--method", help="the decision rule: paper (τ_i and r_Δ, the paper's) or cusum-r (CUSUM on "
-                   "r_i); default: the one the build chose from the benchmark, saved beside the observer")
+    d.add_argument("--method", help="the decision rule: paper (τ_i and r_Δ, the paper's), cusum-r (CUSUM on "
+                   "r_i) or hybrid-glr (the KKL-anchored filter bank; files only, calibrated on the benchmark's "
+                   "fault-free records, not per day); default: the one the build chose from the benchmark, saved "
+                   "beside the observer")
     d.add_argument("--false-alarms-per-day", type=float, help="pick the long-run calibration for this many false "
                    "alarms per day (thresholds_daily.json); without it, the default long-run calibration is used "
                    "when there is one, else the 30-s thresholds")

@@ -237,7 +237,9 @@ class Detector:
         """The front door: the detector for the observer saved in ``model_dir``, with the thresholds saved
         beside it (:mod:`kkl_fdi.thresholds`).
 
-        ``method``: 'paper' (τ_i and r_Δ) or 'cusum-r' (the CUSUM on r_i); None takes the one the build chose
+        ``method``: 'paper' (τ_i and r_Δ), 'cusum-r' (the CUSUM on r_i) or 'hybrid-glr' (the KKL-anchored
+        filter bank, :class:`kkl_fdi.hybrid.HybridDetector`, returned instead of a Detector; it decides whole
+        records, with its calibration from the benchmark); None takes the one the build chose
         (the daily file's default), else the paper's rule. Thresholds: the long-run calibration for
         ``false_alarms_per_day`` (None: its default target) when the folder has one; for the paper's rule,
         ``detection``/``isolation`` (the τ and r_Δ keys) ask for the 30-s calibration of notebooks 04 and 05,
@@ -271,6 +273,12 @@ class Detector:
                 obs = KKLObserver.load(model_dir)
             except (FileNotFoundError, ValueError, KeyError) as e:
                 raise ValueError(f"model_dir: cannot load the observer in {model_dir}: {e}") from None
+        if method == "hybrid-glr":
+            if explicit or false_alarms_per_day is not None:
+                raise ValueError("false_alarms_per_day: the hybrid has one calibration (the benchmark's); "
+                                 "detection/isolation keys and a per-day target belong to the other methods")
+            from .hybrid import HybridDetector
+            return HybridDetector(obs, th.hybrid_calibration(model_dir, obs.variant))
         try:
             daily = th.has_daily(model_dir)
             if method is None:

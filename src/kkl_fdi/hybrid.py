@@ -579,3 +579,97 @@ def off_lock(system, x_nominal, x, t, t_from: float, t_until=None) -> np.ndarray
         np.isnan(np.asarray(t_until, dtype=np.float64)), np.inf, np.asarray(t_until, dtype=np.float64))
     inside = (t[None] >= t_from - 1e-9) & (t[None] < until[:, None] - 1e-12)
     return (np.where(inside, err, 0.0) > OFF_LOCK).any(-1)
+
+
+# ------------------------------------------------------------------------------------------ the front door
+@dataclass
+class HybridDecisions:
+    """The hybrid detector's decisions on one record (:meth:`HybridDetector.run`).
+
+    ``t`` (T,); ``glr`` (T, n_y): g^i; ``detected`` (T,): some g^i > h_i at or after the start;
+    ``isolated`` (T, n_y): at an alarm sample, the one sensor whose g^i / h_i is largest (the most likely
+    hypothesis; a single-fault test names one sensor at a time); ``restart`` (T,): the bank restarted
+    there (re-anchored on the KKL estimate); ``invalid`` (T, n_y): readings that never entered a filter.
+    ``detection_time``, ``isolation_times`` ({sensor: first time it was isolated}), ``reanchors``."""
+
+    t: np.ndarray
+    glr: np.ndarray
+    detected: np.ndarray
+    isolated: np.ndarray
+    restart: np.ndarray
+    invalid: np.ndarray
+    detection_time: float | None
+    isolation_times: dict
+    reanchors: list
+
+    def summary(self) -> dict:
+        """What ``kkl-fdi detect`` prints: first alarm, first isolation per sensor, the restarts (an operator
+        wants to see a re-anchor), the samples and those with an invalid reading."""
+        return {"detected_at": self.detection_time,
+                "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
+                "reanchors": [{"t": r.time, "cause": r.cause} for r in self.reanchors],
+                "samples_with_invalid_readings": int(self.invalid.any(-1).sum()), "samples": int(self.t.size)}
+
+
+class HybridDetector:
+    """``hybrid-glr`` as a detector: the bank of :func:`hybrid_bank` on the KKL observer ``obs``'s estimate,
+    with a saved :class:`kkl_fdi.thresholds.Calibration` (:func:`kkl_fdi.thresholds.hybrid_calibration`:
+    thresholds h_i, the anchor's x0_sd, the bank's settings and noise level). Built by
+    :meth:`kkl_fdi.fdi.Detector.from_saved` with ``method="hybrid-glr"``. It decides a whole record at once
+    (the bank runs over the record; there is no online step in this version)."""
+
+    def __init__(self, obs, calibration):
+        v = calibration.values
+        n_x, n_y = obs.system.n_x, obs.system.n_y
+        try:
+            h = np.asarray(v["h"], dtype=np.float64)
+            sd = np.asarray(v["x0_sd"], dtype=np.float64)
+            st = dict(v["settings"])
+            sigma = float(v["sigma"])
+            st["t_anchor"], st["start"], st["reanchor_k"], st["bias_rate"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"method: hybrid-glr: the calibration in {calibration.source} is unusable "
+                             f"({type(e).__name__}: {e})") from None
+        if h.shape != (n_y,) or not np.all(h > 0) or not np.all(np.isfinite(h)):
+            raise ValueError(f"method: hybrid-glr: thresholds h must be {n_y} finite numbers > 0, got {h.tolist()}")
+        if sd.shape != (n_x,) or not np.all(sd > 0):
+            raise ValueError(f"method: hybrid-glr: x0_sd must be {n_x} numbers > 0, got {sd.tolist()}")
+        self.obs, self.h, self.x0_sd, self.settings, self.sigma = obs, h, sd, st, sigma
+        self.calibration = calibration
+
+    @property
+    def method(self) -> str:
+        return METHOD
+
+    @property
+    def values(self) -> dict:
+        return {"h": self.h.tolist(), "x0_sd": self.x0_sd.tolist(), **self.settings, "sigma": self.sigma}
+
+    def describe(self) -> dict:
+        """The method, how its thresholds were calibrated, their values (as :meth:`kkl_fdi.fdi.Detector.describe`)."""
+        return {"method": self.method, "thresholds": self.calibration.text, "threshold_values": self.values}
+
+    def run(self, t, y, device=None) -> HybridDecisions:
+        """Decide the record y (T, n_y) on t: the bank from ``t_anchor`` on the observer's estimate (invalid
+        readings held for the observer, left out of every filter), alarms from ``start``. A record that
+        ends before the start can decide nothing: refused (``t:``), never a silent "no fault"."""
+        t = np.asarray(t, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        st = self.settings
+        if t.ndim != 1 or t.size < 2 or t[-1] < st["start"]:
+            raise ValueError(f"t: the hybrid decides from t = {st['start']:g} s on (its bank starts at "
+                             f"{st['t_anchor']:g} s), but the record ends at {t[-1] if t.size else 'its start'} s")
+        res = hybrid_bank(self.obs.system, t, y, observer=self.obs, t_anchor=st["t_anchor"], x0_sd=self.x0_sd,
+                          sigma_w=self.sigma, sigma_v=self.sigma, bias_rate=st["bias_rate"],
+                          reanchor_k=st["reanchor_k"], start=st["start"], device=device)
+        ratio = res.glr / self.h
+        live = t >= t[res.start] - 1e-12
+        detected = live & (ratio.max(-1) > 1.0)
+        isolated = np.zeros_like(ratio, dtype=bool)
+        k = np.flatnonzero(detected)
+        isolated[k, np.argmax(ratio[k], axis=-1)] = True
+        iso_times = {int(i) + 1: float(t[np.argmax(isolated[:, i])]) for i in range(ratio.shape[1])
+                     if isolated[:, i].any()}
+        return HybridDecisions(t=t, glr=res.glr, detected=detected, isolated=isolated, restart=res.cause > 0,
+                               invalid=invalid_readings(y), detection_time=float(t[k[0]]) if k.size else None,
+                               isolation_times=iso_times, reanchors=res.reanchors)

@@ -10,6 +10,10 @@ weights hash included):
   (τ_i, r_Δ) and for the CUSUM on r_i, each for several targets, with the rate measured on independent
   records, the time the decisions start from (the long-run spec's ``t_start``) and the method
   ``kkl-fdi detect`` uses by default.
+* ``hybrid``: the hybrid's thresholds h_i and its anchor's x0_sd (:mod:`kkl_fdi.hybrid`), from the
+  calibration records of the benchmark run that names ``hybrid-glr`` (the ceiling's run), with the false
+  alarms measured on that run's fault-free evaluation records. It is a short calibration (minutes of
+  fault-free records), not a rate per day: :func:`hybrid_calibration` says so in its text.
 
 :func:`daily_values` writes the daily file's values, and :func:`daily_calibration` reads one calibration
 back as a :class:`Calibration`: everything a detector needs, with the words its summary prints. Both live
@@ -28,10 +32,13 @@ from .layout import OBSERVER_CONFIG
 #: The sections of an observer's thresholds, and the notebook that computes each (book eqs. eq-tau and
 #: eq-rdelta and the long-horizon page's daily calibration).
 THRESHOLD_SECTIONS = {"detection": "notebooks/04_bounds.ipynb", "isolation": "notebooks/05_isolation.ipynb",
-                      "daily": "notebooks/10_long_horizon.ipynb"}
+                      "daily": "notebooks/10_long_horizon.ipynb",
+                      "hybrid": "the calibration job of the benchmark run that names hybrid-glr "
+                                "(notebooks/benchmark_runs.yml)"}
 
-#: The decision rules a saved observer can be calibrated for: the paper's (τ_i and r_Δ) and the CUSUM on r_i.
-METHODS = ("paper", "cusum-r")
+#: The decision rules a saved observer can be calibrated for: the paper's (τ_i and r_Δ), the CUSUM on r_i
+#: and the hybrid bank's GLR (:mod:`kkl_fdi.hybrid`).
+METHODS = ("paper", "cusum-r", "hybrid-glr")
 
 
 def thresholds_path(directory, section: str) -> Path:
@@ -174,6 +181,10 @@ def daily_calibration(directory, method: str, per_day: float | None = None, vari
     (``false_alarms_per_day``, ``method``) and the file."""
     if method not in METHODS:
         raise ValueError(f"method: unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if method == "hybrid-glr":
+        raise ValueError("method: hybrid-glr has no long-run calibration in this version (its bank runs at about "
+                         "2·10³ samples/s, too slow for a day of records in the build); hybrid_calibration reads its "
+                         "benchmark calibration")
     p = thresholds_path(directory, "daily")
     if not p.exists() and method == "cusum-r":
         raise ValueError(f"method: cusum-r: {directory} has no long-run CUSUM calibration ({p.name} missing); run "
@@ -237,3 +248,36 @@ def short_thresholds(directory) -> dict:
     r_Δ of notebook 05), as {'tau', 'r_delta'}."""
     return {"tau": list(load_thresholds(directory, "detection")["tau_empirical"]),
             "r_delta": float(load_thresholds(directory, "isolation")["r_delta"])}
+
+
+# ----------------------------------------------------------------------------------- the hybrid's calibration
+def hybrid_values(h, x0_sd, settings: dict, sigma: float, records: int, record_s: float) -> dict:
+    """The ``hybrid`` section's values: thresholds ``h`` (n_y,) of g^i, the anchor's ``x0_sd`` (n_x,), the
+    bank's ``settings`` (:data:`kkl_fdi.benchmark.HYBRID`: t_anchor, start, reanchor_k, bias_rate), the noise
+    level ``sigma`` it was run with, and the calibration's size (``records`` fault-free records of
+    ``record_s`` monitored seconds each)."""
+    return {"h": [float(v) for v in h], "x0_sd": [float(v) for v in x0_sd], "settings": dict(settings),
+            "sigma": float(sigma), "records": int(records), "record_s": float(record_s)}
+
+
+def hybrid_calibration(directory, variant: str | None = None) -> Calibration:
+    """The hybrid's saved calibration (:func:`hybrid_values`) beside the observer in ``directory``, as a
+    :class:`Calibration` of method ``hybrid-glr`` whose decisions start at the bank's ``start``. Its text
+    says how short it is. ValueError (``method: hybrid-glr: …``) when the folder has none, or it is unusable."""
+    p = thresholds_path(directory, "hybrid")
+    if not p.exists():
+        raise ValueError(f"method: hybrid-glr: {directory} has no hybrid calibration ({p.name} missing); the "
+                         f"book's build makes it with {THRESHOLD_SECTIONS['hybrid']}")
+    doc = read_thresholds(directory, "hybrid")
+    v = doc["values"]
+    saved = (doc["config"].get("observer") or {}).get("variant")
+    if variant is not None and saved not in (None, variant):
+        raise ValueError(f"method: hybrid-glr: the hybrid calibration in {directory} was made for the {saved} "
+                         f"observer, not this {variant} one")
+    try:
+        text = (f"benchmark calibration: max over {v['records']} fault-free {v['record_s']:g}-s records "
+                "(not a rate per day)")
+        return Calibration("hybrid-glr", dict(v), float(v["settings"]["start"]), text, None, str(p))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"method: hybrid-glr: the hybrid calibration in {p} is unusable ({type(e).__name__}: "
+                         f"{e})") from None

@@ -143,6 +143,8 @@ def run_bench_calib(job: J.Job, log) -> None:
     bm, system, models, spec, dt, A = _bench_setup(job)
     part = bm.calibrate_run(system, models, spec, dt)
     bm.save_calibration(part, layout.benchmark_calibration_path(job.params["label"], A), spec)
+    if "hybrid-glr" in spec.methods:       # the front door's hybrid thresholds (kkl_fdi.thresholds.hybrid_calibration)
+        bm.save_hybrid_thresholds(part, spec, layout.observer_dir("geometry", A))
 
 
 def run_bench_chunk(job: J.Job, log) -> None:

@@ -81,6 +81,7 @@ from .runs import (  # noqa: F401
     obtain_results,
     run_benchmark,
     save_calibration,
+    save_hybrid_thresholds,
     save_part,
     save_results,
 )

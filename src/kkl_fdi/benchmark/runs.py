@@ -44,6 +44,24 @@ def calibrate_run(system, models: dict, spec: BenchmarkSpec, dt: float, device=N
     return {"calibration": cal, "timing": timing, "dt": float(dt)}
 
 
+def save_hybrid_thresholds(part: dict, spec: BenchmarkSpec, observer_dir) -> Path | None:
+    """Write the hybrid's thresholds beside the observer it is anchored on (``thresholds_hybrid.json``,
+    :func:`kkl_fdi.thresholds.hybrid_values`) from a calibration run (:func:`calibrate_run`) whose methods
+    include ``hybrid-glr``: h_i at multiplier 1 (the largest g^i over the calibration records) and the
+    anchor's x0_sd. The front door reads it back (``Detector.from_saved(..., method="hybrid-glr")``).
+    None (nothing written) when the run has no ``hybrid-glr``."""
+    from ..layout import OBSERVER_CONFIG
+    from ..thresholds import hybrid_values, save_thresholds
+    from .rules import HYBRID
+    c = part["calibration"].get("hybrid-glr")
+    if c is None:
+        return None
+    cfg = json.loads((Path(observer_dir) / OBSERVER_CONFIG).read_text())
+    values = hybrid_values(c["D"]["h"], c["anchor"], HYBRID, spec.sigma, spec.n_calib,
+                           spec.t_end - max(spec.t_start, HYBRID["start"]))
+    return save_thresholds(observer_dir, "hybrid", values, {"observer": cfg, "spec": spec.to_dict()})
+
+
 def _anchors(cal: dict) -> dict:
     """{variant: x0_sd} of the hybrid methods of a calibration (:func:`calibrate_run`)."""
     return {c["D"]["source"].split("_", 1)[1]: c["anchor"] for c in cal.values() if "anchor" in c}

@@ -86,13 +86,7 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
     if hs is None:
         for k in keys[:-1]:
             glue(k, NOT_RUN)
-        unmatched = set(hy.attrs.get("unmatched", ()))
-    if "hybrid-prior" in unmatched:
-        prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
-                      "alarms within the threshold sweep, so it has no row above")
-    else:
-        prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
-    glue("hy_verdict", "This build leaves the hybrid out (its ceiling run does not name `hybrid-glr`).")
+        glue("hy_verdict", "This build leaves the hybrid out (its ceiling run does not name `hybrid-glr`).")
         return
     spec = bench["spec"]
     sd = np.asarray(bench["calibration"]["hybrid-glr"]["anchor"])
@@ -112,6 +106,11 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
         return f"{100 * det:.0f} / {100 * iso:.0f} %" if n else "–"
     unmatched = set(hy.attrs.get("unmatched", ()))
     if "hybrid-prior" in unmatched:
+        prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
+                      "alarms within the threshold sweep, so it has no row above")
+    else:
+        prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
+    if "hybrid-prior" in set(hy.attrs.get("unmatched", ())):
         prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
                       "alarms within the threshold sweep, so it has no row above")
     else:
