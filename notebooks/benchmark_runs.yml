@@ -21,9 +21,14 @@
 # bank of six filters per record costs about as much as the rest of a record's methods together, so they
 # run on fewer records per cell (three per kind, magnitude and sensor), with the methods they are compared
 # with, the bank of observers, and every fault kind. A bank's time goes mostly to its per-step overhead,
-# so each chunk job evaluates its records in one batch (chunk: 300).
+# so each chunk job evaluates its records in one batch (chunk: 300). The threshold sweep reaches down to
+# 0.1 × each calibrated threshold: a bank's fault-free maxima are heavy-tailed (a calibration record whose
+# filters converge late sets h), and the comparison at matched false-alarm rates needs each method's own
+# false-alarm-free point, not the sweep's floor.
 - name: 09_benchmark_ceiling
   title: "FDI benchmark, the ceiling and the hybrid (σ = 0.02)"
   parameters: {label: ceiling, sigma: 0.02, n_seeds: 3, n_fault_free: 60, n_calib: 60, chunk: 300,
+               multipliers: [0.1, 0.2, 0.3, 0.4, 0.5, 0.7, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0,
+                             2.5, 3.0, 5.0, 10.0],
                methods: [paper, paper-cusum-r, geometry, geometry-cusum-r, ukf-cusum, bank, bank-cusum,
                          ceiling, hybrid-glr, hybrid-prior]}

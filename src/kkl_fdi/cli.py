@@ -234,9 +234,9 @@ def cmd_detect(a) -> int:
 
 def _detect_hybrid(a, obs, det) -> int:
     """``--method hybrid-glr`` on a file (:class:`kkl_fdi.hybrid.HybridDetector`): the bank runs over the
-    whole record, so the file is read at once (about 2·10³ samples/s on one CPU core), and a live stream is
-    refused. Output CSV: ``t, g1..g{n_y}, detected, isolated1..{n_y}, restart, invalid1..``; the summary
-    lists the restarts (re-anchors on the KKL estimate)."""
+    whole record, so the file is read at once (and decided far more slowly than by the other rules:
+    perf/hybrid_detect.py), and a live stream is refused. Output CSV: ``t, g1..g{n_y}, detected,
+    isolated1..{n_y}, restart, invalid1..``; the summary lists the restarts (re-anchors on the KKL estimate)."""
     if str(a.input) == "-":
         raise CLIError("--method: hybrid-glr decides a whole record (its filter bank runs over the file); a live "
                        "stream ('-') needs paper or cusum-r")

@@ -86,6 +86,13 @@ curvature, so the unscented transform's second-order terms hardly matter).
 
 All filters of all records run in lock-step, batched with torch in float64 on the CPU or a CUDA device
 (:func:`kkl_fdi.utils.default_device`).
+
+Where it is used: the benchmark's ``hybrid-glr`` (anchored on the geometry observer) and ``hybrid-prior``
+(the same bank from the prior, :func:`prior_start`) rows, with the settings
+:data:`kkl_fdi.benchmark.HYBRID`, the anchor's x0_sd measured on the calibration records
+(:func:`anchor_sd`) and the lock scored against the truth (:func:`off_lock`); and the front door,
+``Detector.from_saved(model_dir, method="hybrid-glr")``, which returns a :class:`HybridDetector` with the
+thresholds the benchmark's calibration job saved beside the observer (``thresholds_hybrid.json``).
 """
 from __future__ import annotations
 

@@ -182,8 +182,8 @@ def daily_calibration(directory, method: str, per_day: float | None = None, vari
     if method not in METHODS:
         raise ValueError(f"method: unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if method == "hybrid-glr":
-        raise ValueError("method: hybrid-glr has no long-run calibration in this version (its bank runs at about "
-                         "2·10³ samples/s, too slow for a day of records in the build); hybrid_calibration reads its "
+        raise ValueError("method: hybrid-glr has no long-run calibration in this version (its bank is far too slow "
+                         "for a day of records in the build, perf/hybrid_detect.py); hybrid_calibration reads its "
                          "benchmark calibration")
     p = thresholds_path(directory, "daily")
     if not p.exists() and method == "cusum-r":
