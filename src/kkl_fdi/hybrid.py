@@ -668,7 +668,8 @@ class HybridDetector:
                              f"{st['t_anchor']:g} s), but the record ends at {t[-1] if t.size else 'its start'} s")
         res = hybrid_bank(self.obs.system, t, y, observer=self.obs, t_anchor=st["t_anchor"], x0_sd=self.x0_sd,
                           sigma_w=self.sigma, sigma_v=self.sigma, bias_rate=st["bias_rate"],
-                          reanchor_k=st["reanchor_k"], start=st["start"], device=device)
+                          reanchor_k=st["reanchor_k"], start=st["start"], q_inflation=st.get("q_inflation", 1.0),
+                          device=device)
         ratio = res.glr / self.h
         live = t >= t[res.start] - 1e-12
         detected = live & (ratio.max(-1) > 1.0)
