@@ -96,8 +96,10 @@ def test_tiny_build_makes_every_page_and_artefact(repo):
     ceil = pd.read_csv(repo / J.ART / "benchmark" / "ceiling_decisions.csv.gz")   # the ceiling's and the hybrid's run
     assert set(ceil["method"]) == set(runs["ceiling"]["methods"])
     assert ceil.groupby("method")["run"].nunique().nunique() == 1
-    # every method of the benchmark runs in one of the two, but the hybrid for systems without a geometry observer
-    assert set(METHODS) - {"paper-hybrid-glr"} <= set(dec["method"]) | set(ceil["method"])
+    # every method of the benchmark runs in one of the two, but those the main chain leaves out: the paper
+    # observer's -glr and -manifold (the Rössler chain runs them) and the hybrid of a system without geometry
+    left_out = {"paper-glr", "paper-manifold", "paper-hybrid-glr"}
+    assert set(METHODS) - left_out <= set(dec["method"]) | set(ceil["method"])
     assert {"restarts", "off_lock"} <= set(ceil.columns)
     assert (repo / J.ART / "observers" / "geometry" / "thresholds_hybrid.json").exists()   # the front door's
     for chain, variants in (("kuramoto6", {"paper", "geometry"}), ("rossler", {"paper"})):
