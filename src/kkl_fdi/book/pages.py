@@ -116,8 +116,8 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
     else:
         prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
     glue("hy_verdict",
-         f"**At matched false-alarm rates, the hybrid is within 2× of the ceiling's time to detection in "
-         f"{h.get('within2', '–')} cells** of fault kind and magnitude where the ceiling finds most faults "
+         f"At matched false-alarm rates, the hybrid is within 2× of the ceiling's time to detection in "
+         f"{h.get('within2', '–')} cells of fault kind and magnitude where the ceiling finds most faults "
          f"(within 1.2× in {h.get('within12', '–')}); the best KKL method, `{kkl}`, is within 2× in "
          f"{k.get('within2', '–')}. Detected / isolated, smooth and growing faults: hybrid "
          f"{rates(h, 'smooth')}, ceiling {rates(c, 'smooth')}, `{kkl}` {rates(k, 'smooth')}; abrupt faults: "
