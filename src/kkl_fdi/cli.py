@@ -199,11 +199,7 @@ def cmd_detect(a) -> int:
         return _detect_hybrid(a, obs, det)
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
-    if a.output is None:
-        raise CLIError("-o/--output: needed for a file (only a stream on standard input, '-', goes without)")
-    p = Path(a.input)
-    if not p.exists():
-        raise CLIError(f"INPUT: {p} does not exist")
+    p = _input_file(a)
     n = obs.system.n_y
     header = (["t"] + [f"r{i}" for i in range(1, n + 1)] + [f"dr{i}" for i in range(1, n + 1)] + ["detected"]
               + [f"isolated{i}" for i in range(1, n + 1)] + [f"missing{i}" for i in range(1, n + 1)]
@@ -232,6 +228,16 @@ def cmd_detect(a) -> int:
     return 0
 
 
+def _input_file(a) -> Path:
+    """The input file of ``detect`` on a file, once it is known that an output was named and the input exists."""
+    if a.output is None:
+        raise CLIError("-o/--output: needed for a file (only a stream on standard input, '-', goes without)")
+    p = Path(a.input)
+    if not p.exists():
+        raise CLIError(f"INPUT: {p} does not exist")
+    return p
+
+
 def _detect_hybrid(a, obs, det) -> int:
     """``--method hybrid-glr`` on a file (:class:`kkl_fdi.hybrid.HybridDetector`): the bank runs over the
     whole record, so the file is read at once (and decided far more slowly than by the other rules:
@@ -240,11 +246,7 @@ def _detect_hybrid(a, obs, det) -> int:
     if str(a.input) == "-":
         raise CLIError("--method: hybrid-glr decides a whole record (its filter bank runs over the file); a live "
                        "stream ('-') needs paper or cusum-r")
-    if a.output is None:
-        raise CLIError("-o/--output: needed for a file")
-    p = Path(a.input)
-    if not p.exists():
-        raise CLIError(f"INPUT: {p} does not exist")
+    p = _input_file(a)
     n = obs.system.n_y
     with open(p) as fh:
         reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
