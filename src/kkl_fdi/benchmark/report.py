@@ -323,6 +323,7 @@ def lock_table(dec: pd.DataFrame) -> pd.DataFrame:
         free = g[g["kind"] == "none"]
         rows.append({"method": m, "records": len(g), "fault-free records": len(free),
                      "records restarted": int((g["restarts"] > 0).sum()), "restarts": int(g["restarts"].sum()),
+                     "fault-free records restarted": int((free["restarts"] > 0).sum()),
                      "fault-free off lock": int(free["off_lock"].sum()),
                      "off lock (all, before onset)": int(g["off_lock"].sum())})
     return pd.DataFrame(rows)
@@ -330,8 +331,8 @@ def lock_table(dec: pd.DataFrame) -> pd.DataFrame:
 
 def matched_view(hy: pd.DataFrame) -> pd.DataFrame:
     """:func:`matched_delays` as a page shows it: one row per fault kind and magnitude, per method the
-    detection rate and the median delay with their 95 % intervals and the ratio to the reference, as text
-    ("never" where nothing was detected)."""
+    detection rate and the median delay with their 95 % intervals and the ratio to the reference (left out
+    for the reference itself), as text ("never" where nothing was detected)."""
     def pct(p, ci):
         return f"{100 * p:.0f} % [{100 * ci[0]:.0f}–{100 * ci[1]:.0f}]"
 
@@ -346,13 +347,17 @@ def matched_view(hy: pd.DataFrame) -> pd.DataFrame:
     for m, g in hy.groupby("method", sort=False):
         g = g.set_index(["kind", "magnitude"])
         cols[(m, "detected")] = [pct(r["detection"], r["detection_95ci"]) for _, r in g.iterrows()]
-        cols[(m, "median delay")] = [sec(r["delay_median"], r["delay_95ci"]) for _, r in g.iterrows()]
-        if "ratio" in g:
+        cols[(m, "delay")] = [sec(r["delay_median"], r["delay_95ci"]) for _, r in g.iterrows()]
+        if "ratio" in g and not np.allclose(g["ratio"].fillna(1.0), 1.0):   # the reference's own is 1 throughout
             cols[(m, "× ref.")] = [rat(x) for x in g["ratio"]]
         index = g.index
     out = pd.DataFrame(cols, index=index)
     out.columns = pd.MultiIndex.from_tuples(out.columns)
     return out
+
+
+#: The factors of the ceiling's time to detection that issue 24's goals name (≤ 2× on every kind, ≤ 1.2× on most).
+WITHIN = (2.0, 1.2)
 
 
 def hybrid_summary(hy: pd.DataFrame, dec: pd.DataFrame, hybrid: str = "hybrid-glr", kkl: str | None = None,
@@ -362,7 +367,8 @@ def hybrid_summary(hy: pd.DataFrame, dec: pd.DataFrame, hybrid: str = "hybrid-gl
     ("k of n": the cells where the ceiling's time to detection is finite and the method's is at most 2× or
     1.2× it); ``smooth``/``abrupt``: detection and isolation of those classes at the matched operating
     point; ``healthy``: faulty records in which a healthy sensor is isolated, of the detected ones; and
-    for the banks (:func:`lock_table`): records restarted and fault-free records off lock."""
+    for the banks (:func:`lock_table`): records restarted (all, fault-free), fault-free records off lock, and
+    ``restart_kinds``, the fault kinds on more than half of whose records the bank restarted."""
     d = dec if "class" in dec else with_classes(dec)
     out = {}
     for m, g in hy.groupby("method", sort=False):
@@ -371,8 +377,8 @@ def hybrid_summary(hy: pd.DataFrame, dec: pd.DataFrame, hybrid: str = "hybrid-gl
         k = float(g["multiplier"].iloc[0])
         x = d[(d["method"] == m) & (d["multiplier"] == k) & (d["kind"] != "none")]
         det = x[x["detected"]]
-        e = {"within2": f"{int((r[ok] <= 2.0 + 1e-9).sum())} of {int(ok.sum())}",
-             "within12": f"{int((r[ok] <= 1.2 + 1e-9).sum())} of {int(ok.sum())}",
+        e = {"within2": f"{int((r[ok] <= WITHIN[0] + 1e-9).sum())} of {int(ok.sum())}",
+             "within12": f"{int((r[ok] <= WITHIN[1] + 1e-9).sum())} of {int(ok.sum())}",
              "healthy": f"{int(((det['isolated'] != det['sensor']) & (det['isolated'] > 0)).sum())} of {len(det)}",
              "multiplier": k}
         for cls, name in ((SMOOTH, "smooth"), (ABRUPT, "abrupt")):
@@ -381,8 +387,14 @@ def hybrid_summary(hy: pd.DataFrame, dec: pd.DataFrame, hybrid: str = "hybrid-gl
                        float((c["isolated"] == c["sensor"]).mean()) if len(c) else np.nan, len(c))
         out[m] = e
     lt = lock_table(d)
+    if "restarts" in d:
+        x = d[(d["multiplier"] == d["multiplier"].iloc[0]) & d["restarts"].notna()]
+        for m, g in x.groupby("method"):
+            share = g.groupby("kind", sort=False)["restarts"].apply(lambda r: (r > 0).mean())
+            out.setdefault(m, {})["restart_kinds"] = ", ".join(share.index[share > 0.5]) or "none"
     for _, r in lt.iterrows():
         out.setdefault(r["method"], {}).update(
             restarted=f"{r['records restarted']} of {r['records']}",
+            ff_restarted=f"{r['fault-free records restarted']} of {r['fault-free records']}",
             ff_off_lock=f"{r['fault-free off lock']} of {r['fault-free records']}")
     return out

@@ -79,50 +79,44 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
     """Glue notebook 11's numbers on the hybrid (``hy_*``) from :func:`kkl_fdi.benchmark.hybrid_summary`
     ``hs``, :func:`kkl_fdi.benchmark.matched_delays` ``hy``, the ceiling run's results ``bench``, the best
     KKL method ``kkl`` and the system (its measured coordinates); ``hs`` None: the build leaves the hybrid
-    out, and every value says so."""
+    out, and every value says so. The sentences are the page's; only the values are glued."""
     from ..benchmark import HYBRID
+    from ..benchmark.report import WITHIN
     keys = ("hy_anchor", "hy_anchor_sd", "hy_start", "hy_monitored", "hy_monitored_all", "hy_ff", "hy_fa_upper",
-            "hy_verdict")
+            "hy_within2", "hy_within12", "hy_kkl", "hy_kkl_within2", "hy_smooth", "hy_smooth_ceiling",
+            "hy_smooth_kkl", "hy_abrupt", "hy_abrupt_ceiling", "hy_abrupt_kkl", "hy_healthy", "hy_healthy_kkl",
+            "hy_healthy_ceiling", "hy_prior_within2", "hy_prior_off", "hy_off", "hy_restarted", "hy_ff_restarted",
+            "hy_restart_kinds", "hy_tight")
     if hs is None:
-        for k in keys[:-1]:
+        for k in keys:
             glue(k, NOT_RUN)
-        glue("hy_verdict", "This build leaves the hybrid out (its ceiling run does not name `hybrid-glr`).")
         return
     spec = bench["spec"]
     sd = np.asarray(bench["calibration"]["hybrid-glr"]["anchor"])
     un = [j for j in range(sd.size) if system is None or j not in system.measured]
-    glue("hy_anchor", f"{HYBRID['t_anchor']:g}")
-    glue("hy_anchor_sd", f"{sd[un].min():.2f}–{sd[un].max():.2f}")
-    glue("hy_start", f"{HYBRID['start']:g}")
-    glue("hy_monitored", f"{spec['t_end'] - HYBRID['start']:g}")
-    glue("hy_monitored_all", f"{spec['t_end'] - spec['t_start']:g}")
     fa = hy.drop_duplicates("method")
-    glue("hy_ff", int(bench["scenarios"]["kind"].eq("none").sum()))
-    glue("hy_fa_upper", f"{100 * max(ci[1] for ci in fa['fa_95ci']):.0f}")
     h, c, p, k = (hs.get(m, {}) for m in ("hybrid-glr", "ceiling", "hybrid-prior", kkl))
 
     def rates(e, cls):
         det, iso, n = e.get(cls, (np.nan, np.nan, 0))
         return f"{100 * det:.0f} / {100 * iso:.0f} %" if n else "–"
     unmatched = set(hy.attrs.get("unmatched", ()))
-    if "hybrid-prior" in unmatched:
-        prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
-                      "alarms within the threshold sweep, so it has no row above")
-    else:
-        prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
-    if "hybrid-prior" in set(hy.attrs.get("unmatched", ())):
-        prior_text = ("Started from the prior instead, the same bank reaches no operating point without false "
-                      "alarms within the threshold sweep, so it has no row above")
-    else:
-        prior_text = f"Started from the prior instead, the same bank is within 2× in {p.get('within2', '–')} cells"
-    glue("hy_verdict",
-         f"At matched false-alarm rates, the hybrid is within 2× of the ceiling's time to detection in "
-         f"{h.get('within2', '–')} cells of fault kind and magnitude where the ceiling finds most faults "
-         f"(within 1.2× in {h.get('within12', '–')}); the best KKL method, `{kkl}`, is within 2× in "
-         f"{k.get('within2', '–')}. Detected / isolated, smooth and growing faults: hybrid "
-         f"{rates(h, 'smooth')}, ceiling {rates(c, 'smooth')}, `{kkl}` {rates(k, 'smooth')}; abrupt faults: "
-         f"hybrid {rates(h, 'abrupt')}, ceiling {rates(c, 'abrupt')}, `{kkl}` {rates(k, 'abrupt')}. A healthy "
-         f"sensor is isolated in {h.get('healthy', '–')} of the hybrid's detected faulty records "
-         f"(`{kkl}`: {k.get('healthy', '–')}; ceiling: {c.get('healthy', '–')}). {prior_text}, and its nominal "
-         f"filter is off lock on {p.get('ff_off_lock', '–')} fault-free records (the hybrid's: "
-         f"{h.get('ff_off_lock', '–')}; the hybrid's bank restarted on {h.get('restarted', '–')} records).")
+    values = {
+        "hy_anchor": f"{HYBRID['t_anchor']:g}", "hy_anchor_sd": f"{sd[un].min():.2f}–{sd[un].max():.2f}",
+        "hy_start": f"{HYBRID['start']:g}", "hy_monitored": f"{spec['t_end'] - HYBRID['start']:g}",
+        "hy_monitored_all": f"{spec['t_end'] - spec['t_start']:g}",
+        "hy_ff": int(bench["scenarios"]["kind"].eq("none").sum()),
+        "hy_fa_upper": f"{100 * max(ci[1] for ci in fa['fa_95ci']):.0f}",
+        "hy_within2": h.get("within2", "–"), "hy_within12": h.get("within12", "–"), "hy_kkl": kkl,
+        "hy_kkl_within2": k.get("within2", "–"),
+        "hy_smooth": rates(h, "smooth"), "hy_smooth_ceiling": rates(c, "smooth"), "hy_smooth_kkl": rates(k, "smooth"),
+        "hy_abrupt": rates(h, "abrupt"), "hy_abrupt_ceiling": rates(c, "abrupt"), "hy_abrupt_kkl": rates(k, "abrupt"),
+        "hy_healthy": h.get("healthy", "–"), "hy_healthy_kkl": k.get("healthy", "–"),
+        "hy_healthy_ceiling": c.get("healthy", "–"),
+        "hy_prior_within2": ("none: it has no operating point without false alarms in the sweep"
+                             if "hybrid-prior" in unmatched else p.get("within2", "–")),
+        "hy_prior_off": p.get("ff_off_lock", "–"), "hy_off": h.get("ff_off_lock", "–"),
+        "hy_restarted": h.get("restarted", "–"), "hy_ff_restarted": h.get("ff_restarted", "–"),
+        "hy_restart_kinds": h.get("restart_kinds", "–"), "hy_tight": f"{WITHIN[1]:g}"}
+    for key in keys:
+        glue(key, values[key])
