@@ -595,3 +595,16 @@ def test_the_cli_runs_the_hybrid_on_a_file_and_refuses_a_stream(hybrid_model, mo
                  "--method", "hybrid-glr"]) == 2
     err = capsys.readouterr().err
     assert "--method: hybrid-glr" in err and "no hybrid calibration" in err and not (tmp_path / "x.csv").exists()
+
+
+def test_invalid_readings_are_a_fault_of_their_sensor_not_a_silent_no_fault(hybrid_model):
+    from kkl_fdi.fdi import Detector
+    from kkl_fdi.scenario import simulate_case
+    d, obs = hybrid_model
+    det = Detector.from_saved(d, method="hybrid-glr")
+    case = simulate_case(obs.system, [], sigma=0.02, seed=4, t_end=8.0, dt=float(obs.meta["dt"]))
+    y = case["y"].copy()
+    y[case["t"] >= 6.0, 1] = 1e300
+    res = det.run(case["t"], y)
+    assert res.detection_time == case["t"][case["t"] >= 6.0][0]          # the first invalid sample
+    assert 2 in res.isolation_times and res.isolated[case["t"] >= 6.0, 1].all()

@@ -676,8 +676,12 @@ class HybridDetector:
         isolated = np.zeros_like(ratio, dtype=bool)
         k = np.flatnonzero(detected)
         isolated[k, np.argmax(ratio[k], axis=-1)] = True
+        bad = invalid_readings(y)          # an invalid reading is a fault of its sensor, as in the other rules:
+        isolated |= bad                    # it never enters a filter, so it must not pass as "no fault"
+        detected |= bad.any(-1)
+        k = np.flatnonzero(detected)
         iso_times = {int(i) + 1: float(t[np.argmax(isolated[:, i])]) for i in range(ratio.shape[1])
                      if isolated[:, i].any()}
         return HybridDecisions(t=t, glr=res.glr, detected=detected, isolated=isolated, restart=res.cause > 0,
-                               invalid=invalid_readings(y), detection_time=float(t[k[0]]) if k.size else None,
+                               invalid=bad, detection_time=float(t[k[0]]) if k.size else None,
                                isolation_times=iso_times, reanchors=res.reanchors)
