@@ -25,10 +25,13 @@ sphinx:
     - sphinx_proof
   config:
     bibtex_reference_style: author_year
-    # MathJax is served from the site itself (npm's mathjax, copied in by the build), so the math
-    # is typeset without network access.
+    # MathJax is served from the site itself, so the math is typeset without network access: MathJax
+    # 3.2.2 from the pip package sphinx-mathjax-offline, which workflow/scripts/render.py stages as
+    # _mathjax/_static/mathjax (no npm). An extra path, not a static one: Jupyter Book would add each of
+    # its 70 .js files to every page.
     mathjax_path: mathjax/tex-chtml.js
-    html_static_path: ["_static", "book/_static"]
+    html_extra_path: ["_mathjax"]
+    html_static_path: ["book/_static"]
     html_css_files: ["kkl.css"]        # book/_static/kkl.css: wide figures
     nb_merge_streams: true
     suppress_warnings: ["mystnb.unknown_mime_type"]

@@ -1,5 +1,8 @@
 """The book's Snakemake workflow on the tiny profile, in a copy of the repository: a whole build, and
 what each kind of change makes it rerun (the dry runs list the jobs Snakemake would execute)."""
+import atexit
+import functools
+import importlib.util
 import json
 import os
 import re
@@ -7,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,9 +38,34 @@ def copy_repo(dst: Path) -> Path:
     return dst
 
 
+NODE = ("npm", "npx", "node", "nodejs", "corepack")
+
+
+@functools.cache
+def path_without_node(path: str) -> str:
+    """``path`` with no npm or Node on it: each entry that holds one of NODE is replaced by a temporary
+    folder of links to that entry's other programs (npm often sits in /usr/bin, beside git and sh)."""
+    out = []
+    for entry in filter(None, path.split(os.pathsep)):
+        if not any(shutil.which(n, path=entry) for n in NODE):
+            out.append(entry)
+            continue
+        shim = Path(tempfile.mkdtemp(prefix="kkl-fdi-no-node-"))
+        atexit.register(shutil.rmtree, shim, True)
+        for prog in Path(entry).iterdir():
+            if prog.name not in NODE and shutil.which(prog.name, path=entry) == str(prog):
+                (shim / prog.name).symlink_to(prog)
+        out.append(str(shim))
+    return os.pathsep.join(out)
+
+
 def env_for(repo: Path) -> dict:
+    """The environment of a build in ``repo``: no npm or Node on PATH, so every tiny build shows that the
+    book builds without them (render.py takes MathJax from a pip package)."""
     env = {k: v for k, v in os.environ.items() if k != "KKL_FDI_ARTIFACTS"}
     env["PYTHONPATH"] = str(repo / "src")           # the copy's package, in the jobs and their kernels
+    env["PATH"] = path_without_node(env.get("PATH", os.defpath))
+    assert not any(shutil.which(n, path=env["PATH"]) for n in NODE), env["PATH"]
     return env
 
 
@@ -85,6 +114,10 @@ def test_tiny_build_makes_every_page_and_artefact(repo):
     assert (repo / "_build/html/index.html").exists()
     for page in J.pages(table):
         assert (repo / "_build/html" / f"{page}.html").exists(), page
+    # a page loads MathJax's entry file only, not each of its 70 scripts (html_extra_path, not a static path)
+    intro = (repo / "_build/html/book/intro.html").read_text()
+    assert re.findall(r'<script[^>]+src="[^"]*_static/mathjax/([^"?]+)', intro) == ["tex-chtml.js"]
+    assert (repo / "_build/html/_static/mathjax/output/chtml/fonts/woff-v2/MathJax_Main-Regular.woff").is_file()
     import pandas as pd
 
     from kkl_fdi.benchmark import METHODS
@@ -308,6 +341,30 @@ def test_toc_lists_every_executed_page():
                 yield from files(v)
     toc = {f for f in files(yaml.safe_load((ROOT / "_toc.yml").read_text())) if f.startswith("notebooks/")}
     assert toc == J.pages(J.job_table())
+
+
+def test_mathjax_is_copied_from_the_pip_package_without_npm(tmp_path, monkeypatch):
+    """render.mathjax puts MathJax's entry file (_config.yml's mathjax_path), its fonts and extensions into
+    the site's _static/mathjax with no npm on PATH and no npm cache to fall back on."""
+    monkeypatch.setenv("PATH", path_without_node(os.environ.get("PATH", os.defpath)))
+    assert shutil.which("npm") is None and shutil.which("node") is None
+    spec = importlib.util.spec_from_file_location("render", ROOT / "workflow" / "scripts" / "render.py")
+    render = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(render)
+    monkeypatch.setattr(render, "BUILD", tmp_path / "_build")
+    static = tmp_path / "_static"
+    (static / "mathjax").mkdir(parents=True)
+    (static / "mathjax" / "stale.js").write_text("")
+    render.mathjax(static)
+    mj = static / "mathjax"
+    path = yaml.safe_load((ROOT / "_config.yml").read_text())["sphinx"]["config"]["mathjax_path"]
+    assert (static / path).is_file() and path == "mathjax/tex-chtml.js"
+    assert b"3.2.2" in (mj / "tex-chtml.js").read_bytes()
+    assert (mj / "output/chtml/fonts/woff-v2/MathJax_Main-Regular.woff").is_file()
+    assert (mj / "input/tex/extensions/ams.js").is_file()
+    assert not (mj / "stale.js").exists() and not (tmp_path / "_build").exists()
+    assert "Apache License" in (mj / "LICENSE").read_text()                 # the package ships no licence text
+    assert render.sync_tree(render.mathjax_source(), mj) == 0        # a second render copies nothing
 
 
 def test_job_inputs_name_the_modules_each_job_imports():

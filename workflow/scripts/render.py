@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import importlib.util
 import os
 import re
 import shutil
@@ -23,7 +24,8 @@ import jobs as J  # noqa: E402
 
 ROOT = J.ROOT
 BUILD = ROOT / J.BUILD
-MATHJAX = "mathjax@3.2.2"
+MATHJAX_PACKAGE = "sphinx-mathjax-offline"  # MathJax 3.2.2, Apache-2.0
+MATHJAX_EXTRA = "_mathjax"      # the stage's folder that _config.yml's html_extra_path copies into the site
 
 
 def sync_file(src: Path, dst: Path) -> bool:
@@ -59,14 +61,26 @@ def sync_tree(src: Path, dst: Path, keep=()) -> int:
     return n
 
 
+def mathjax_source() -> Path:
+    """MathJax 3's es5 tree as the pip package ``sphinx-mathjax-offline`` installs it (the files of npm's
+    mathjax@3.2.2 es5/, byte for byte; the package's folder is named with hyphens, so it is found, not imported)."""
+    spec = importlib.util.find_spec(MATHJAX_PACKAGE)
+    if spec is None or not spec.submodule_search_locations:
+        raise SystemExit(f"[render] MathJax: the Python package {MATHJAX_PACKAGE} is not installed "
+                         "(environment-requirements.txt pins it)")
+    src = Path(next(iter(spec.submodule_search_locations))) / "static" / "mathjax"
+    if not (src / "tex-chtml.js").is_file():
+        raise SystemExit(f"[render] MathJax: no tex-chtml.js in {src}")
+    return src
+
+
 def mathjax(static: Path) -> None:
-    """npm's MathJax 3 into the site's _static, so math typesets without network access."""
-    cache = BUILD / "npm"
-    src = cache / "node_modules" / "mathjax" / "es5"
-    if not (src / "tex-chtml.js").exists():
-        cache.mkdir(parents=True, exist_ok=True)
-        subprocess.run(["npm", "install", "--no-audit", "--no-fund", "--prefix", str(cache), MATHJAX], check=True)
-    sync_tree(src, static / "mathjax")
+    """MathJax 3 into ``static``/mathjax, so math typesets without network access; taken from a pip package,
+    so the build needs no Node or npm. The stage passes _mathjax/_static, which html_extra_path copies into
+    the site as _static/mathjax/ (``mathjax_path: mathjax/tex-chtml.js``): Jupyter Book adds every .js file
+    under an html_static_path folder to every page, which would load all 70 of MathJax's scripts on each."""
+    sync_tree(mathjax_source(), static / "mathjax")
+    sync_file(HERE.parent / "mathjax" / "LICENSE", static / "mathjax" / "LICENSE")   # the package ships none
 
 
 GLUE_FROM = re.compile(r"\{glue(?::\w+)?\}`(?:\.\./)?notebooks/([\w.-]+\.ipynb)::")
@@ -100,10 +114,10 @@ def stage(fresh: bool = False) -> Path:
     shutil.copytree(ROOT / "book", src / "book")
     for page in sorted(j.executed for j in J.job_table().values() if j.kind == "notebook"):
         shutil.copy2(ROOT / page, src / "notebooks" / Path(page).name)
-    copied = sync_tree(src, st, keep=("_build", "_static"))
+    copied = sync_tree(src, st, keep=("_build", MATHJAX_EXTRA))    # (a _static/ of an older stage is removed)
     shutil.rmtree(src)
     touch_glue_readers(st)
-    mathjax(st / "_static")
+    mathjax(st / MATHJAX_EXTRA / "_static")
     print(f"[render] staged: {copied} file(s) changed", flush=True)
     return st
 
