@@ -46,7 +46,8 @@ def test_cli_round_trip(model, tmp_path, capsys):
     ("t,y1,y2,y3,y4,y5,y6\n0,1,2,3,4,5,6\n", "unexpected column"),
     ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0.0075019,1,abc,3,4,5\n", "not a number"),
     ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0,1,2,3,4,5\n", "increasing"),
-    ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0.01,1,2,3,4,5\n", "spacing"),
+    ("t,y1,y2,y3,y4,y5\n" + "".join(f"{k / 100},1,2,3,4,5\n" for k in range(6)), "mean spacing 0.01 s"),
+    ("t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0.0075,1,2,3,4,5\n0.0225,1,2,3,4,5\n", "line 4: a gap of"),
 ])
 def test_cli_errors(model, tmp_path, capsys, content, msg):
     path, _ = model

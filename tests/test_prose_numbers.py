@@ -59,7 +59,10 @@ ALLOW: list[tuple[str, str, str]] = [
     ("notebooks/09_benchmark.ipynb", r"factor 1\.2\)", "the wind-turbine benchmark's own gain factor (odgaard2013), "
      "the source the gain fault's magnitude is taken from"),
     # --- the CLI's constants, on its reference page (test_cli_constants_in_the_prose_are_the_codes)
-    ("book/cli.md", r"more than 0\.1 %", "LineReader's rtol = 1e-3: the tolerance on the time step"),
+    ("book/cli.md", r"within 0\.1 %", "records.RATE_RTOL = 1e-3: the tolerance on the mean sample spacing"),
+    ("book/cli.md", r"half a sample spacing", "records.JITTER = 0.5: the tolerance on each spacing"),
+    ("book/cli.md", r"1\.5 spacings", "a spacing of 1.5·dt or more is a gap (records.TimeGrid)"),
+    ("book/cli.md", r"9 decimals", "records.format_rows: fixed point with DECIMALS = 9 below 1e10"),
     ("book/cli.md", r"default 20 000", "the default of --block"),
     ("book/cli.md", r"\$10\^\{12\}\$", "observer.INVALID_ABS: readings beyond it are invalid"),
     ("book/cli.md", r"status 130", "the exit status after Ctrl-C (128 + SIGINT)"),
@@ -275,8 +278,9 @@ def test_cli_constants_in_the_prose_are_the_codes():
     """The CLI's constants that the allow-list lets book/cli.md state are the code's."""
     import inspect
 
-    from kkl_fdi import cli, observer
-    assert inspect.signature(cli.LineReader).parameters["rtol"].default == 1e-3
+    from kkl_fdi import cli, observer, records
+    assert records.RATE_RTOL == 1e-3 and records.JITTER == 0.5 and records.DECIMALS == 9
+    assert "1.5 * dt" in inspect.getsource(records.TimeGrid)
     assert observer.INVALID_ABS == 1e12
     ap = cli.build_parser()
     assert ap.parse_args(["detect", "x.csv"]).block == 20000

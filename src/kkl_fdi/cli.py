@@ -114,75 +114,66 @@ def _detector(a):
         raise _flagged(e) from None
 
 
-def _number(name, text, where):
-    text = text.strip()
-    if not text:
-        return float("nan")                      # an empty field: a missing reading
+def _reading(a, obs, source: str):
+    """The time grid and the unwrapper of a record (:mod:`kkl_fdi.records`): the model's dt, and the
+    sensors the system declares periodic unless ``--no-unwrap``."""
+    from .hybrid import periodic_coordinates
+    from .records import TimeGrid, Unwrapper
+    periodic = periodic_coordinates(obs.system)[list(obs.system.measured)]
+    return TimeGrid(obs.meta.get("dt"), source), Unwrapper(periodic & (not a.no_unwrap))
+
+
+def _records(p: Path, obs, grid, unwrap, size: int):
+    """Blocks (stamps, nominal times, readings unwrapped) of the file ``p``; a RecordError becomes the
+    CLI's error."""
+    from .records import RecordError, blocks
     try:
-        return float(text)
-    except ValueError:
-        raise CLIError(f"{where}, column {name}: {text!r} is not a number") from None
+        for t, y, lines in blocks(p, obs.system.n_y, size):
+            yield t, grid.check(t, lines), unwrap(y)
+    except RecordError as e:
+        raise CLIError(str(e)) from None
 
 
-class LineReader:
-    """Validates a measurement CSV line by line (header, field count, numbers, time steps) and turns it
-    into samples; every error names the source and the line, as a :class:`CLIError`."""
-
-    def __init__(self, source: str, header_line: str | None, n_y: int, dt_model: float | None,
-                 rtol: float = 1e-3):
-        self.source, self.n_y, self.dt, self.rtol = source, n_y, dt_model, rtol
-        self.expected = ["t"] + [f"y{i}" for i in range(1, n_y + 1)]
-        if header_line is None or not header_line.strip():
-            raise CLIError(f"INPUT: {source} is empty")
-        header = [h.strip() for h in next(csv.reader([header_line]))]
-        if header != self.expected:
-            missing = [c for c in self.expected if c not in header]
-            extra = [c for c in header if c not in self.expected]
-            what = "; ".join(x for x in (f"missing column(s) {missing}" if missing else "",
-                                         f"unexpected column(s) {extra}" if extra else "",
-                                         "columns out of order" if not missing and not extra else "") if x)
-            raise CLIError(f"INPUT: {source} header must be {','.join(self.expected)}: {what}")
-        self.line = 1
-        self.t_last = None
-
-    def parse(self, text: str):
-        """(t, y) of one data line, or None for a blank line."""
-        self.line += 1
-        where = f"INPUT: {self.source} line {self.line}"
-        if not text.strip():
-            return None
-        row = next(csv.reader([text]))
-        if len(row) != len(self.expected):
-            raise CLIError(f"{where}: expected {len(self.expected)} values, got {len(row)}")
-        vals = [_number(n, c, where) for n, c in zip(self.expected, row)]
-        t = vals[0]
-        if not np.isfinite(t):
-            raise CLIError(f"{where}: t must be a finite number")
-        if self.t_last is not None:
-            d = t - self.t_last
-            if not d > 0:
-                raise CLIError(f"{where}: t must be strictly increasing")
-            if self.dt is not None and abs(d - self.dt) > self.rtol * self.dt:
-                raise CLIError(f"{where}: sample spacing {d:.6g} s differs from the model's dt = {self.dt:.6g} s "
-                               f"(tolerance {self.rtol:g} relative)")
-        self.t_last = t
-        return t, vals[1:]
+def _times(summ) -> list:
+    """Every time a summary reports (first detection, first isolation, invalid, frozen, lost, re-anchors)."""
+    out = [summ["detected_at"]] if summ.get("detected_at") is not None else []
+    for key in ("isolated", "invalid", "frozen", "lost"):
+        out += list(summ.get(key, {}).values())
+    out += [r["t"] for r in summ.get("reanchors", [])]
+    return out
 
 
-def _blocks(reader: LineReader, fh, size: int = 20000):
-    """Blocks (t, y) of ``size`` samples from the rest of ``fh``."""
-    ts, ys = [], []
-    for text in fh:
-        got = reader.parse(text)
-        if got is None:
-            continue
-        ts.append(got[0])
-        ys.append(got[1])
-        if len(ts) == size:
-            yield np.asarray(ts), np.asarray(ys, dtype=np.float64)
-            ts, ys = [], []
-    if ts:
-        yield np.asarray(ts), np.asarray(ys, dtype=np.float64)
+def _learn(tmap: dict, summ, tn, t) -> None:
+    """Map the nominal times of ``summ`` that fall in this block (``tn``) to the file's stamps ``t``."""
+    for v in _times(summ):
+        if v not in tmap:
+            i = int(np.searchsorted(tn, v))
+            if i < tn.size and tn[i] == v:
+                tmap[v] = float(t[i])
+
+
+def _stamped(summ, tmap: dict, grid, unwrap) -> dict:
+    """The summary with its times on the file's own stamps, and what the reading did (time grid, unwrapping)."""
+    out = dict(summ)
+    if out.get("detected_at") is not None:
+        out["detected_at"] = tmap.get(out["detected_at"], out["detected_at"])
+    for key in ("isolated", "invalid", "frozen", "lost"):
+        if key in out:
+            out[key] = {k: tmap.get(v, v) for k, v in out[key].items()}
+    if "reanchors" in out:
+        out["reanchors"] = [{**r, "t": tmap.get(r["t"], r["t"])} for r in out["reanchors"]]
+    out["time"] = grid.describe()
+    out["unwrapped"] = unwrap.describe()
+    return out
+
+
+def _warn_unwrap(summ) -> None:
+    """One warning line on stderr for each sensor unwrapped across a run of missing or invalid readings: over
+    a long gap a phase may have turned by more than π, and the unwrapped reading may be 2π off."""
+    for s, g in summ["unwrapped"]["across_gaps"].items():
+        print(f"kkl-fdi: warning: sensor {s} was unwrapped across {g['gaps']} run(s) of missing or invalid "
+              f"readings (the longest {g['longest_samples']} samples); a phase that turned by more than π during "
+              "a gap is then off by 2π", file=sys.stderr)
 
 
 def cmd_detect(a) -> int:
@@ -204,27 +195,30 @@ def cmd_detect(a) -> int:
     header = (["t"] + [f"r{i}" for i in range(1, n + 1)] + [f"dr{i}" for i in range(1, n + 1)] + ["detected"]
               + [f"isolated{i}" for i in range(1, n + 1)] + [f"missing{i}" for i in range(1, n + 1)]
               + [f"invalid{i}" for i in range(1, n + 1)])
-    fmt = ["%.9g"] * (1 + 2 * n) + ["%d"] * (1 + 3 * n)
     from .artifacts import atomic_open
+    from .records import format_rows
     state = det.state()
-    with open(p) as fh, atomic_open(a.output, "w", guard=False) as w:
-        reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
-        w.write(",".join(header) + "\n")
-        blocks = _blocks(reader, fh, a.block)
-        first = next(blocks, None)
+    grid, unwrap = _reading(a, obs, str(p))
+    tmap = {}
+    with atomic_open(a.output, "wb", guard=False) as w:
+        w.write((",".join(header) + "\n").encode())
+        parts = _records(p, obs, grid, unwrap, a.block)
+        first = next(parts, None)
         if first is None or first[0].size < 2:
             raise CLIError(f"INPUT: {p} needs at least 2 samples")
         import itertools
-        try:
-            for res in det.run_chunks(itertools.chain([first], blocks), state):
-                np.savetxt(w, np.column_stack([res.t, res.r, res.dr, res.detected.astype(int),
-                                               res.isolated.astype(int), res.missing.astype(int),
-                                               res.invalid.astype(int)]), delimiter=",", fmt=fmt)
-        except ValueError as e:
-            raise CLIError(f"INPUT: {p}: {e}") from None
-    summ = state.summary()
+        for t, tn, y in itertools.chain([first], parts):
+            try:
+                res = det.process(state, tn, y)
+            except ValueError as e:
+                raise CLIError(f"INPUT: {p}: {e}") from None
+            _learn(tmap, state.summary(), tn, t)
+            w.write(format_rows(np.column_stack([t, res.r, res.dr]),
+                                np.column_stack([res.detected, res.isolated, res.missing, res.invalid])))
+    summ = _stamped(state.summary(), tmap, grid, unwrap)
     print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
+    _warn_unwrap(summ)
     return 0
 
 
@@ -248,26 +242,32 @@ def _detect_hybrid(a, obs, det) -> int:
                        "stream ('-') needs paper or cusum-r")
     p = _input_file(a)
     n = obs.system.n_y
-    with open(p) as fh:
-        reader = LineReader(str(p), fh.readline(), n, obs.meta.get("dt"))
-        parts = list(_blocks(reader, fh, max(a.block, 2)))
+    grid, unwrap = _reading(a, obs, str(p))
+    parts = list(_records(p, obs, grid, unwrap, max(a.block, 2)))
     if not parts or sum(b[0].size for b in parts) < 2:
         raise CLIError(f"INPUT: {p} needs at least 2 samples")
-    t = np.concatenate([b[0] for b in parts])
-    y = np.concatenate([b[1] for b in parts])
+    t, tn, y = (np.concatenate([b[i] for b in parts]) for i in range(3))
     try:
-        res = det.run(t, y)
+        res = det.run(tn, y)
     except ValueError as e:
         raise CLIError(f"INPUT: {p}: {e}") from None
     header = (["t"] + [f"g{i}" for i in range(1, n + 1)] + ["detected"] + [f"isolated{i}" for i in range(1, n + 1)]
               + ["restart"] + [f"invalid{i}" for i in range(1, n + 1)])
-    fmt = ["%.9g"] * (1 + n) + ["%d"] * (2 + 2 * n)
     from .artifacts import atomic_open
-    with atomic_open(a.output, "w", guard=False) as w:
-        w.write(",".join(header) + "\n")
-        np.savetxt(w, np.column_stack([t, res.glr, res.detected.astype(int), res.isolated.astype(int),
-                                       res.restart.astype(int), res.invalid.astype(int)]), delimiter=",", fmt=fmt)
-    print(json.dumps({**res.summary(), **det.describe()}))
+    from .records import format_rows
+    with atomic_open(a.output, "wb", guard=False) as w:
+        w.write((",".join(header) + "\n").encode())
+        for k in range(0, t.size, max(a.block, 2)):
+            sl = slice(k, k + max(a.block, 2))
+            w.write(format_rows(np.column_stack([t[sl], res.glr[sl]]),
+                                np.column_stack([res.detected[sl], res.isolated[sl], res.restart[sl],
+                                                 res.invalid[sl]])))
+    tmap = {}
+    summ = res.summary()
+    _learn(tmap, summ, tn, t)
+    summ = _stamped(summ, tmap, grid, unwrap)
+    print(json.dumps({**summ, **det.describe()}))
+    _warn_unwrap(summ)
     return 0
 
 
@@ -294,7 +294,11 @@ def _detect_stream(a, obs, det) -> int:
         out.write(json.dumps(obj) + "\n")
         out.flush()
     on = None
-    reader = None
+    grid, unwrap = _reading(a, obs, "<stdin>")
+    tmap = {}
+
+    def summary():
+        return _stamped(on.summary(), tmap, grid, unwrap) if on else {"samples": 0}
     was_det, was_iso = False, np.zeros(obs.system.n_y, bool)
     import signal
 
@@ -305,53 +309,69 @@ def _detect_stream(a, obs, det) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _terminated)
     try:
-        reader = LineReader("<stdin>", sys.stdin.readline(), obs.system.n_y, dt)
+        from .records import RecordError, check_header, parse_line
+        header = sys.stdin.readline().lstrip("\ufeff")
+        if not header.strip():
+            raise CLIError("INPUT: <stdin> is empty")
+        n, line = obs.system.n_y, 1
+        try:
+            check_header("<stdin>", next(csv.reader([header])), n)
+        except RecordError as e:
+            raise CLIError(str(e)) from None
         for text in sys.stdin:
-            got = reader.parse(text)
-            if got is None:
-                continue
-            t, y = got
+            line += 1
+            try:
+                got = parse_line(text, n, f"INPUT: <stdin> line {line}")
+                if got is None:
+                    continue
+                t = got[0]
+                tn = grid.one(t, line)
+                y = unwrap.one(got[1])
+            except RecordError as e:
+                raise CLIError(str(e)) from None
             if on is None:
                 if dt is None:
                     raise CLIError("--model: the observer records no sample spacing (dt); a stream needs it")
                 on = det.online(dt)
             try:
-                st = on.step(t, y)
+                st = on.step(tn, y)
             except ValueError as e:
-                raise CLIError(f"INPUT: <stdin> line {reader.line}: {e}") from None
+                raise CLIError(f"INPUT: <stdin> line {line}: {e}") from None
             for kind, mask, times in (("invalid", st.invalid, on.invalid_times), ("frozen", st.frozen, on.frozen_times),
                                       ("lost", st.lost, on.lost_times)):
                 for i in np.flatnonzero(mask):
-                    if times.get(int(i) + 1) == t:
+                    if times.get(int(i) + 1) == tn:
                         emit({"event": kind, "t": t, "sensor": int(i) + 1})
             if st.detected and not was_det:     # the detector says which sensors alarm
                 emit({"event": "detected", "t": t, "sensors": [int(i) + 1 for i in np.flatnonzero(st.alarm)]})
             for i in np.flatnonzero(st.isolated & ~was_iso):
                 emit({"event": "isolated", "t": t, "sensor": int(i) + 1})
             was_det, was_iso = st.detected, st.isolated.copy()
-        emit({"event": "summary", **(on.summary() if on else {"samples": 0}), **det.describe()})
+            _learn(tmap, on.summary(), np.array([tn]), np.array([t]))
+        emit({"event": "summary", **summary(), **det.describe()})
         if on:
             _warn_missing(on.summary())
+            _warn_unwrap(summary())
         return 0
     except KeyboardInterrupt:
-        _final(emit, on, "interrupted", det)
+        _final(emit, summary(), "interrupted", det)
         return 130
     except _Stopped as e:
-        _final(emit, on, str(e), det)
+        _final(emit, summary(), str(e), det)
         return 143
     except BrokenPipeError:
         try:
             sys.stdout = open(os.devnull, "w")   # the reader went away: the summary goes to standard error
         finally:
-            print(json.dumps({"event": "summary", "stopped": "output closed", **(on.summary() if on else {}),
+            print(json.dumps({"event": "summary", "stopped": "output closed", **summary(),
                               **det.describe()}), file=sys.stderr)
         return 0
 
 
-def _final(emit, on, why, det):
+def _final(emit, summ, why, det):
     """The summary of a stream that stopped early, naming the detector like the end-of-input summary."""
     try:
-        emit({"event": "summary", "stopped": why, **(on.summary() if on else {"samples": 0}), **det.describe()})
+        emit({"event": "summary", "stopped": why, **summ, **det.describe()})
     except BrokenPipeError:
         pass
 
@@ -453,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--frozen", type=int, default=FROZEN_DEFAULT, help="a sensor whose reading repeats exactly this "
                    f"many times in a row is frozen: a fault of that sensor (default {FROZEN_DEFAULT}; 0: off; "
                    "sensors quantised more coarsely than their noise need more)")
+    d.add_argument("--no-unwrap", action="store_true", help="leave the readings of the sensors the system declares "
+                   "periodic (phases) as they are; by default each is unwrapped online, so a reading wrapped to "
+                   "(−π, π] decides as the continuous phase would")
     d.add_argument("--lost", type=int, default=LOST_DEFAULT, help="a sensor whose reading is missing (empty or "
                    f"nan) this many times in a row is lost: a fault of that sensor (default {LOST_DEFAULT}; 1: "
                    "every missing reading; 0: off, missing readings are only held and counted)")
