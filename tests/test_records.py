@@ -217,3 +217,23 @@ def test_one_sample_paths_equal_the_block_paths():
     assert g1.describe() == g2.describe()
     with pytest.raises(R.RecordError, match="line 7: a gap of"):
         g2.one(t[-1] + 3 * dt, 7)
+
+
+def test_a_live_stream_reads_wrapped_millisecond_records_as_the_file_does(record, tmp_path, capsys):
+    """``kkl-fdi detect -`` on the wrapped record stamped to the millisecond, with a byte-order mark: the
+    summary of the clean file, on the stream's own stamps, and every alarm event at a stamp it read."""
+    import subprocess
+    import sys
+    path, t, y = record
+    _, clean, _, _ = _detect(path, _write(tmp_path / "clean.csv", t, y, tfmt="%.3f"), tmp_path, capsys)
+    src = _write(tmp_path / "w.csv", np.round(t, 3), wrap(y), tfmt="%.3f", bom=True)
+    p = subprocess.run([sys.executable, "-m", "kkl_fdi.cli", "detect", "-", "--model", str(path)],
+                       input=src.read_text(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    events = [json.loads(x) for x in p.stdout.splitlines()]
+    summ = events[-1]
+    for key in ("detected_at", "isolated", "invalid", "frozen", "lost"):
+        assert summ[key] == clean[key], key
+    assert sum(summ["unwrapped"]["wraps"].values()) > 0
+    stamps = set(np.round(t, 3).tolist())
+    assert all(e["t"] in stamps for e in events[:-1]) and any(e["event"] == "detected" for e in events)
