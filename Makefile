@@ -25,12 +25,17 @@ book: $(STAMP)
 book-dry: $(STAMP)
 	$(PY) tools/build_book.py --dry-run $(if $(PROFILE),--profile $(PROFILE))
 
+# The tests without the workflow's builds (marker `workflow`) run on every core (pytest-xdist, one torch
+# thread per worker: two workers of two threads each on two cores were slower than one), then the tiny
+# build of the workflow and the tests that read it (and the cluster test, which skips without a SLURM).
+XDIST := -n auto --maxprocesses 4
 test: $(STAMP)
-	$(PY) -m pytest
+	OMP_NUM_THREADS=1 $(PY) -m pytest -m "not workflow" $(XDIST)
+	$(PY) -m pytest -m workflow
 
 # the tests without the tiny build of the workflow (marker `workflow`): a quick check of a change
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not workflow" -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -m "not workflow" -q $(XDIST)
 
 # ruff over the code and the notebooks, and nbstripout --verify (committed notebooks carry no outputs)
 lint: $(STAMP)
