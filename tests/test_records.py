@@ -237,3 +237,33 @@ def test_a_live_stream_reads_wrapped_millisecond_records_as_the_file_does(record
     assert sum(summ["unwrapped"]["wraps"].values()) > 0
     stamps = set(np.round(t, 3).tolist())
     assert all(e["t"] in stamps for e in events[:-1]) and any(e["event"] == "detected" for e in events)
+
+
+def test_a_terminal_sees_a_progress_bar_and_a_pipe_does_not(record, tmp_path):
+    """With standard error on a terminal, ``detect`` on a file shows how much of it it has read (tqdm);
+    redirected, standard error stays clean."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import sys
+    import termios
+    path, t, y = record
+    src = _write(tmp_path / "in.csv", t, y)
+    cmd = [sys.executable, "-m", "kkl_fdi.cli", "detect", str(src), "-o", str(tmp_path / "o.csv"), "--model",
+           str(path)]
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))   # a terminal of 24 × 80
+    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=follower, timeout=120)
+    os.close(follower)
+    seen = b""
+    try:
+        while chunk := os.read(leader, 4096):
+            seen += chunk
+    except OSError:                         # the terminal's other end is closed: all of it was read
+        pass
+    os.close(leader)
+    assert p.returncode == 0 and b"in.csv" in seen and b"%" in seen
+    p = subprocess.run(cmd, capture_output=True, timeout=120)
+    assert p.returncode == 0 and p.stderr == b""

@@ -125,13 +125,27 @@ def _reading(a, obs, source: str):
 
 def _records(p: Path, obs, grid, unwrap, size: int):
     """Blocks (stamps, nominal times, readings unwrapped) of the file ``p``; a RecordError becomes the
-    CLI's error."""
-    from .records import RecordError, blocks
+    CLI's error. When standard error is a terminal, a progress bar shows the share of the file read."""
+    from .records import RecordError, blocks, is_parquet
+    bar = None
+
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            import shutil
+
+            from tqdm import tqdm
+            bar = tqdm(total=total, unit="rows" if is_parquet(p) else "B", unit_scale=True, desc=p.name,
+                       file=sys.stderr, leave=False, ncols=min(100, shutil.get_terminal_size().columns))
+        bar.update(done - bar.n)
     try:
-        for t, y, lines in blocks(p, obs.system.n_y, size):
+        for t, y, lines in blocks(p, obs.system.n_y, size, progress if sys.stderr.isatty() else None):
             yield t, grid.check(t, lines), unwrap(y)
     except RecordError as e:
         raise CLIError(str(e)) from None
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def _times(summ) -> list:

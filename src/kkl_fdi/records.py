@@ -271,7 +271,7 @@ class Unwrapper:
                                 for i in s if self.gaps_crossed[i]}}
 
 
-def _is_parquet(path: Path) -> bool:
+def is_parquet(path: Path) -> bool:
     if path.suffix.lower() in (".parquet", ".pq"):
         return True
     try:
@@ -281,18 +281,19 @@ def _is_parquet(path: Path) -> bool:
         return False
 
 
-def blocks(path, n_y: int, size: int = BLOCK_LINES):
+def blocks(path, n_y: int, size: int = BLOCK_LINES, progress=None):
     """Raw blocks ``(t, y, lines)`` of the record in ``path`` (CSV or Parquet), each of at most ``size``
     samples; ``lines(i)`` gives the file line (CSV) or row (Parquet) of the block's sample i, for errors.
-    The header is checked first; a malformed line is refused naming its line."""
+    The header is checked first; a malformed line is refused naming its line. ``progress(done, total)``,
+    when given, is called after each block with the bytes (CSV) or rows (Parquet) read so far."""
     path = Path(path)
-    if _is_parquet(path):
-        yield from _parquet_blocks(path, n_y, size)
+    if is_parquet(path):
+        yield from _parquet_blocks(path, n_y, size, progress)
     else:
-        yield from _csv_blocks(path, n_y, size)
+        yield from _csv_blocks(path, n_y, size, progress)
 
 
-def _parquet_blocks(path: Path, n_y: int, size: int):
+def _parquet_blocks(path: Path, n_y: int, size: int, progress=None):
     try:
         import pyarrow.parquet as pq
     except ImportError:
@@ -315,12 +316,15 @@ def _parquet_blocks(path: Path, n_y: int, size: int):
         if nonfinite.size:
             raise RecordError(f"INPUT: {path} row {base + nonfinite[0] + 1}: t must be a finite number")
         row += a.shape[0]
+        if progress:
+            progress(row, f.metadata.num_rows)
         yield a[:, 0], a[:, 1:], lines
 
 
-def _csv_blocks(path: Path, n_y: int, size: int):
+def _csv_blocks(path: Path, n_y: int, size: int, progress=None):
     import pandas as pd
     ncol = n_y + 1
+    total = path.stat().st_size
     with open(path, encoding="utf-8-sig", newline="") as fh:     # utf-8-sig: a byte-order mark is skipped
         header = fh.readline()
         if not header.strip():
@@ -351,6 +355,8 @@ def _csv_blocks(path: Path, n_y: int, size: int):
                 def lines(i, rows=rows):
                     return rows[i]
             line0 += len(chunk)
+            if progress:
+                progress(fh.buffer.tell(), total)
             if a.shape[0]:
                 yield a[:, 0], a[:, 1:], lines
 
