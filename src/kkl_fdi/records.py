@@ -106,6 +106,10 @@ class TimeGrid:
         self.t_last = None
         self.max_step_error = 0.0   # the largest |spacing − dt| seen [s]
 
+    def _rate_off(self, mean, m):
+        """Whether a mean spacing over ``m`` samples is off dt by more than RATE_RTOL and the stamps' jitter."""
+        return np.abs(mean / self.dt - 1) > RATE_RTOL + 2 * JITTER / m
+
     def _rate(self, spacing, m, line):
         return (f"INPUT: {self.source} line {line}: the record is sampled at {1 / spacing:.6g} Hz (mean spacing "
                 f"{spacing:.6g} s over {m} samples); the model needs {1 / self.dt:.6g} Hz (dt = {self.dt:.6g} s)")
@@ -130,32 +134,23 @@ class TimeGrid:
                 self.dt = float((t[-1] - t[0]) / (t.size - 1))
         dt = self.dt
         k = self.k + np.arange(t.size)
-        # the mean spacing since the first stamp, where it says more than the jitter does
-        m = np.maximum(k, 1)
-        mean = (t - self.t0) / m
-        off_rate = np.abs(mean / dt - 1) > RATE_RTOL + 2 * JITTER / m
-        off_rate &= k >= 2
+        off_rate = (k >= 2) & self._rate_off((t - self.t0) / np.maximum(k, 1), np.maximum(k, 1))
         off_step = np.abs(d - dt) > JITTER * dt                     # nan (the first stamp) is never off
         worst = np.flatnonzero(off_rate | off_step)
         if worst.size:
             i = int(worst[0])
-            where = f"INPUT: {self.source} line {lines(i)}"
             step = float(d[i])
+            # a spacing off early in the record: the rate the block goes on at tells another sample rate
+            j = i if off_rate[i] or step >= 1.5 * dt else min(t.size - 1, i + 100) if k[i] < 100 else i
+            mean_j = (t[j] - self.t0) / max(k[j], 1)
             if off_step[i] and step >= 1.5 * dt:
-                msg = (f"{where}: a gap of {step:.6g} s (about {round(step / dt) - 1} missing sample(s)) after "
-                       f"t = {before[i]:.9g} s; the model's dt is {dt:.6g} s")
-            elif off_rate[i] or (i + 1 < t.size and k[i] < 100):
-                j = i if off_rate[i] else min(t.size - 1, i + 100)     # a spacing off early: the rate it goes on at
-                mj = (t[j] - self.t0) / max(k[j], 1)
-                if off_rate[i] or abs(mj / dt - 1) > RATE_RTOL + 2 * JITTER / max(k[j], 1):
-                    msg = self._rate(mj, int(k[j]), lines(i))
-                else:
-                    msg = None
+                msg = (f"INPUT: {self.source} line {lines(i)}: a gap of {step:.6g} s (about {round(step / dt) - 1} "
+                       f"missing sample(s)) after t = {before[i]:.9g} s; the model's dt is {dt:.6g} s")
+            elif k[j] >= 2 and self._rate_off(mean_j, max(k[j], 1)):
+                msg = self._rate(mean_j, int(k[j]), lines(i))
             else:
-                msg = None
-            if msg is None:
-                msg = (f"{where}: sample spacing {step:.6g} s differs from the model's dt = {dt:.6g} s by more "
-                       f"than the jitter bound of {JITTER:g}·dt")
+                msg = (f"INPUT: {self.source} line {lines(i)}: sample spacing {step:.6g} s differs from the model's "
+                       f"dt = {dt:.6g} s by more than the jitter bound of {JITTER:g}·dt")
             raise RecordError(msg)
         if t.size > 1 or self.t_last is not None:
             self.max_step_error = max(self.max_step_error, float(np.nanmax(np.abs(d - dt))))
@@ -169,8 +164,7 @@ class TimeGrid:
         dt, k = self.dt, self.k
         if self.t_last is not None and dt is not None:
             d = t - self.t_last
-            if d > 0 and abs(d - dt) <= JITTER * dt and (k < 2 or abs((t - self.t0) / k / dt - 1)
-                                                          <= RATE_RTOL + 2 * JITTER / k):
+            if d > 0 and abs(d - dt) <= JITTER * dt and (k < 2 or not self._rate_off((t - self.t0) / k, k)):
                 self.max_step_error = max(self.max_step_error, abs(d - dt))
                 self.k, self.t_last = k + 1, t
                 return k * dt
@@ -388,7 +382,7 @@ def _digits(v: np.ndarray, width: int) -> np.ndarray:
 
 #: Floats written by :func:`format_rows` carry this many decimals (trailing zeros dropped).
 DECIMALS = 9
-_INT_WIDTH = 10          # |x| < 10¹⁰ in fixed point, else the row goes through "%.9g"
+_INT_WIDTH = 10          # |x| < 10¹⁰ in fixed point, else the block goes through "%.9g"
 
 
 def format_rows(floats: np.ndarray, flags: np.ndarray) -> bytes:
