@@ -9,6 +9,7 @@ to simulate, learn an observer or detect faults.
   the build's job records;
 * :mod:`~kkl_fdi.book.timing` — the timings of the performance page and ``perf/``;
 * :mod:`~kkl_fdi.book.plotting` — the house plotting style and the paper's figures.
+* :mod:`~kkl_fdi.book.tables` — the house table style (significant figures, units, no NaN, nothing cut).
 
 This file imports nothing, so that importing one of them costs only that module.
 """
