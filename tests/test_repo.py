@@ -154,3 +154,61 @@ def test_the_package_imports_form_no_cycle_and_the_library_never_imports_the_boo
     for m in sorted(graph):
         if m not in state:
             visit(m, [m])
+
+
+def _render():
+    import sys
+    sys.path.insert(0, str(ROOT / "workflow" / "scripts"))
+    import render
+    return render
+
+
+def test_render_folds_code_merges_the_parameters_and_drops_glue_plumbing():
+    """The site shows prose first: code folded behind a toggle, the parameters cell and papermill's
+    injected cell as one collapsed block, cells that only glue values for the prose removed; a cell
+    that shows something stays on the page, and a cell's own display tags are kept."""
+    render = _render()
+    glued = {"output_type": "display_data", "data": {"application/papermill.record/text/plain": "1"},
+             "metadata": {"scrapbook": {"name": "k", "mime_prefix": "application/papermill.record/"}}}
+    shown = {"output_type": "execute_result", "data": {"text/plain": "3"}, "metadata": {}}
+    cell = lambda src, tags=(), outputs=(): {"cell_type": "code", "source": src,  # noqa: E731
+                                             "metadata": {"tags": list(tags)}, "outputs": list(outputs)}
+    nb = {"cells": [{"cell_type": "markdown", "source": "# Title", "metadata": {}},
+                    cell("# Parameters\nn = 1\n", ["parameters"]),
+                    cell("# Parameters\nn = 5\n", ["injected-parameters"]),
+                    cell("x = n + 1\nglue('k', x)", outputs=[glued]),
+                    cell("for i in range(2):\n    glue(f'k{i}', i)\nx", outputs=[glued, shown]),
+                    cell("import numpy"),
+                    cell("secret()", ["remove-input"])]}
+    out = render.fold_cells(nb)["cells"]
+    assert len(out) == 6                                            # the injected cell merged away
+    params = out[1]
+    assert params["source"].index("n = 1") < params["source"].index("n = 5")
+    assert "hide-input" in params["metadata"]["tags"]
+    assert params["metadata"]["mystnb"]["code_prompt_show"].startswith("How this page was run")
+    assert out[2]["metadata"]["tags"] == ["remove-cell"]            # glue only, nothing shown
+    assert out[3]["metadata"]["tags"] == ["hide-input"]             # glues, but shows a result
+    assert out[4]["metadata"]["tags"] == ["hide-input"]
+    assert out[5]["metadata"]["tags"] == ["remove-input"]           # its own tag kept
+
+
+def test_render_writes_the_intro_figures_and_names_a_missing_one(tmp_path):
+    """The intro's figures are the PNGs glued in the executed notebooks; a missing one stops the render
+    naming the notebook and the key, instead of a broken image on the front page."""
+    import base64
+    import json
+
+    import pytest
+    render = _render()
+    png = base64.b64encode(b"\x89PNG fake").decode()
+    for key, name in render.GLANCE.items():
+        out = {"output_type": "display_data", "data": {"application/papermill.record/image/png": png},
+               "metadata": {"scrapbook": {"name": key, "mime_prefix": "application/papermill.record/"}}}
+        (tmp_path / f"{name}.ipynb").write_text(json.dumps({"cells": [{"cell_type": "code", "outputs": [out]}]}))
+    assert render.glance_figures(tmp_path, tmp_path / "g") == list(render.GLANCE)
+    assert (tmp_path / "g" / "fig2.png").read_bytes() == b"\x89PNG fake"
+    name = render.GLANCE["fig1"]
+    (tmp_path / f"{name}.ipynb").write_text(json.dumps({"cells": []}))
+    with pytest.raises(SystemExit, match=f"{name}.ipynb glues no figure 'fig1'"):
+        render.glance_figures(tmp_path, tmp_path / "g")
+    assert "_glance/fig1.png" in (ROOT / "book" / "intro.md").read_text()

@@ -8,8 +8,10 @@ a prose edit rebuilds in a fraction of a fresh render. ``--fresh`` starts from a
 from __future__ import annotations
 
 import argparse
+import ast
 import filecmp
 import importlib.util
+import json
 import os
 import re
 import shutil
@@ -102,6 +104,101 @@ def touch_glue_readers(st: Path) -> list:
     return out
 
 
+#: What a collapsed parameters block says (the parameters cell and papermill's injected cell, merged).
+RUN_PROMPT = ("How this page was run: show the parameters", "Hide the parameters")
+#: Tags that say how a cell is shown; a cell that carries one keeps it.
+SHOWN = {"hide-input", "hide-output", "hide-cell", "remove-input", "remove-output", "remove-cell"}
+
+
+def _glues(source: str) -> bool:
+    """Whether a code cell calls ``glue(...)`` (or ``glue_*``): it hands values to the page's prose."""
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return False
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+            if name.startswith("glue"):
+                return True
+    return False
+
+
+def _visible(output: dict) -> bool:
+    """Whether a cell output shows on the page: a glued value (myst-nb's scrapbook metadata) does not."""
+    return not (output.get("metadata") or {}).get("scrapbook")
+
+
+def fold_cells(nb: dict) -> dict:
+    """The site's reading order for an executed notebook ``nb`` (a dict, changed in place and returned):
+    prose first, code folded.
+
+    * the ``parameters`` cell and papermill's ``injected-parameters`` cell become one collapsed block,
+      "How this page was run" (the defaults, then this build's values, in the order papermill ran them);
+    * a cell that shows nothing and glues values for the prose (the plumbing between the results: the
+      prose shows what it computed) is removed from the page;
+    * every other code cell's source is folded behind a toggle (``hide-input``), its outputs shown.
+
+    A cell already tagged with one of :data:`SHOWN` keeps its tags. The notebooks in ``notebooks/`` are
+    not touched: opened in JupyterLab they show all their code."""
+    cells = nb.get("cells", [])
+    tags = [set(c.get("metadata", {}).get("tags", [])) for c in cells]
+    params = next((i for i, t in enumerate(tags) if "parameters" in t), None)
+    injected = next((i for i, t in enumerate(tags) if "injected-parameters" in t), None)
+    if params is not None and injected is not None:
+        src = lambda c: "".join(c["source"]) if isinstance(c["source"], list) else c["source"]  # noqa: E731
+        cells[params]["source"] = (src(cells[params]).rstrip() + "\n\n# this build's values (papermill)\n"
+                                   + "\n".join(ln for ln in src(cells[injected]).splitlines()
+                                                if ln.strip() != "# Parameters"))
+        del cells[injected], tags[injected]
+    for i, c in enumerate(cells):
+        if c.get("cell_type") != "code" or tags[i] & SHOWN:
+            continue
+        md = c.setdefault("metadata", {})
+        source = "".join(c["source"]) if isinstance(c["source"], list) else c["source"]
+        if {"parameters", "injected-parameters"} & tags[i]:
+            md["tags"] = sorted(tags[i] | {"hide-input"})
+            md.setdefault("mystnb", {}).update(code_prompt_show=RUN_PROMPT[0], code_prompt_hide=RUN_PROMPT[1])
+        elif _glues(source) and not any(_visible(o) for o in c.get("outputs", [])):
+            md["tags"] = sorted(tags[i] | {"remove-cell"})
+        else:
+            md["tags"] = sorted(tags[i] | {"hide-input"})
+    return nb
+
+
+def stage_notebook(src: Path, dst: Path) -> None:
+    """Write the executed notebook ``src`` to ``dst`` with the site's cell folding (:func:`fold_cells`).
+    The copy is new, but :func:`sync_tree` passes it to the stage only when its content changed, so an
+    unchanged page keeps its time stamp there (and Sphinx does not read it again)."""
+    nb = fold_cells(json.loads(src.read_text()))
+    dst.write_text(json.dumps(nb, ensure_ascii=False, indent=1) + "\n")
+
+
+#: The figures of the intro's "verdict at a glance" ({figure} _glance/<name>.png there): each one is the
+#: figure a notebook glued under that key, taken from the executed notebook when the book is staged.
+GLANCE = {"fig2": "07_fig2", "fig1": "03_observer"}
+
+
+def glance_figures(notebooks: Path, out: Path) -> list:
+    """Write each figure of :data:`GLANCE` (the PNG glued under its key in the executed notebook of
+    ``notebooks``) to ``out/<key>.png``; returns the keys written. A key not found is an error that
+    names the notebook: the intro would show a broken figure."""
+    import base64
+    out.mkdir(parents=True, exist_ok=True)
+    done = []
+    for key, name in GLANCE.items():
+        nb = json.loads((notebooks / f"{name}.ipynb").read_text())
+        png = next((o["data"][m] for c in nb["cells"] for o in c.get("outputs", [])
+                    if ((o.get("metadata") or {}).get("scrapbook") or {}).get("name") == key
+                    for m in o.get("data", {}) if m.endswith("image/png")), None)
+        if png is None:
+            raise SystemExit(f"[render] {name}.ipynb glues no figure {key!r}, which book/intro.md shows")
+        (out / f"{key}.png").write_bytes(base64.b64decode(png if isinstance(png, str) else "".join(png)))
+        done.append(key)
+    return done
+
+
 def stage(fresh: bool = False) -> Path:
     st = BUILD / "stage"
     if fresh:
@@ -113,7 +210,8 @@ def stage(fresh: bool = False) -> Path:
         shutil.copy2(ROOT / f, src / f)
     shutil.copytree(ROOT / "book", src / "book")
     for page in sorted(j.executed for j in J.job_table().values() if j.kind == "notebook"):
-        shutil.copy2(ROOT / page, src / "notebooks" / Path(page).name)
+        stage_notebook(ROOT / page, src / "notebooks" / Path(page).name)
+    glance_figures(src / "notebooks", src / "book" / "_glance")
     copied = sync_tree(src, st, keep=("_build", MATHJAX_EXTRA))    # (a _static/ of an older stage is removed)
     shutil.rmtree(src)
     touch_glue_readers(st)
