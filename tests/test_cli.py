@@ -342,3 +342,31 @@ def test_the_cli_does_not_depend_on_the_book():
     code = "import sys, kkl_fdi.cli; print([m for m in sys.modules if m.startswith('kkl_fdi.book')])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+def test_cli_without_a_build_uses_the_shipped_observer_and_says_so(tmp_path, capsys, monkeypatch):
+    """``pip install .`` then ``kkl-fdi detect FILE``: with no observer built, the observer shipped with the
+    package decides, and a line on standard error says which one; a shipped file changed since it was
+    shipped is refused, naming it, before any reading."""
+    import shutil
+
+    from kkl_fdi import cli
+    monkeypatch.setenv("KKL_FDI_ARTIFACTS", str(tmp_path / "no-build"))
+    rec, out = tmp_path / "a.csv", tmp_path / "out.csv"
+    assert main(["simulate", "--case", "a", "-o", str(rec), "--t-end", "12", "--seed", "3"]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(rec), "-o", str(out)]) == 0
+    got = capsys.readouterr()
+    assert "shipped with the package" in got.err and "geometry observer" in got.err
+    res = json.loads(got.out)
+    assert res["detected_at"] is not None and 10.0 <= res["detected_at"] < 10.5 and "4" in res["isolated"]
+    info = cli.check_shipped(cli.shipped_observer())
+    assert set(info["sha256"]) >= {"config.json", "weights.pt", "thresholds_detection.json"}
+    damaged = tmp_path / "shipped"
+    shutil.copytree(cli.shipped_observer(), damaged)
+    with open(damaged / "weights.pt", "ab") as f:
+        f.write(b"\0")
+    monkeypatch.setattr(cli, "shipped_observer", lambda: damaged)
+    assert main(["detect", str(rec), "-o", str(tmp_path / "o2.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "weights.pt" in err and "changed since it was shipped" in err and not (tmp_path / "o2.csv").exists()

@@ -54,8 +54,34 @@ class _Stopped(Exception):
     """A live stream stopped by a signal (SIGTERM): its summary is written, then it exits."""
 
 
+def shipped_observer() -> Path:
+    """The observer shipped with the package (``kkl_fdi/data/observer``, written by
+    ``tools/ship_observer.py`` from a paper-scale build): the book's default observer for the paper's
+    Kuramoto network, with every threshold saved beside it. Its ``shipped.json`` says where it came from."""
+    return Path(__file__).resolve().parent / "data" / "observer"
+
+
+def check_shipped(d: Path) -> dict:
+    """``shipped.json`` of the shipped observer ``d``, after checking every file it lists against its
+    SHA-256; a missing or changed file is a :class:`CLIError` that names it (a damaged install would
+    otherwise decide with weights nobody built)."""
+    import hashlib
+    import json
+    try:
+        info = json.loads((d / "shipped.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CLIError(f"--model: the observer shipped with the package ({d}) has no readable shipped.json: "
+                       f"{e}") from None
+    for name, digest in info["sha256"].items():
+        p = d / name
+        if not p.exists() or hashlib.sha256(p.read_bytes()).hexdigest() != digest:
+            raise CLIError(f"--model: the shipped observer's {p} is missing or changed since it was shipped; "
+                           "reinstall the package, or give --model DIR")
+    return info
+
+
 def _model_dir(arg) -> Path:
-    from .artifacts import MissingArtifactError
+    from .artifacts import MissingArtifactError, artifacts_dir
     from .layout import default_observer_dir, is_observer_dir
     if arg:
         d = Path(arg)
@@ -65,7 +91,14 @@ def _model_dir(arg) -> Path:
     try:
         return default_observer_dir()
     except MissingArtifactError as e:
-        raise CLIError(f"--model: no default observer; build the book first (make book): {e}") from None
+        d = shipped_observer()
+        if not is_observer_dir(d):
+            raise CLIError(f"--model: no default observer; build the book first (make book): {e}") from None
+        info = check_shipped(d)
+        print(f"kkl-fdi: no observer built in {artifacts_dir()}: using the one shipped with the package "
+              f"({info['variant']} observer of the paper's Kuramoto network, built at {info['commit']} on "
+              f"{info['date']}); --model DIR for another", file=sys.stderr)
+        return d
 
 
 def _load(model_dir: Path):
