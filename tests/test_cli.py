@@ -370,3 +370,31 @@ def test_cli_without_a_build_uses_the_shipped_observer_and_says_so(tmp_path, cap
     assert main(["detect", str(rec), "-o", str(tmp_path / "o2.csv")]) == 2
     err = capsys.readouterr().err
     assert "weights.pt" in err and "changed since it was shipped" in err and not (tmp_path / "o2.csv").exists()
+
+
+def test_the_cli_page_quick_start_is_what_the_commands_print(tmp_path, capsys, monkeypatch):
+    """book/cli.md's quick start shows the first lines of ``kkl-fdi simulate --case a`` and what
+    ``kkl-fdi detect`` prints for it with the shipped observer: both are rerun here and compared, the
+    input to the digit and the summary's decisions to within 0.05 s."""
+    import re
+    from pathlib import Path
+    page = (Path(__file__).resolve().parents[1] / "book" / "cli.md").read_text()
+    quick = page.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    shown_csv = re.search(r"```csv\n(.*?)```", quick, re.S).group(1).strip().splitlines()
+    shown = json.loads(re.search(r"```json\n(.*?)```", quick, re.S).group(1))
+    monkeypatch.setenv("KKL_FDI_ARTIFACTS", str(tmp_path / "no-build"))
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--case", "a", "-o", "case_a.csv"]) == 0
+    assert (tmp_path / "case_a.csv").read_text().splitlines()[:len(shown_csv)] == shown_csv
+    capsys.readouterr()
+    assert main(["detect", "case_a.csv", "-o", "decisions.csv"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    for key, value in shown.items():
+        if isinstance(value, dict):
+            assert set(got[key]) == set(value), key
+            for s, t in value.items():
+                assert abs(got[key][s] - t) < 0.05, (key, s)
+        elif isinstance(value, float):
+            assert abs(got[key] - value) < 0.05, key
+        else:
+            assert got[key] == value, key
