@@ -380,7 +380,7 @@ def test_the_cli_page_quick_start_is_what_the_commands_print(tmp_path, capsys, m
     from pathlib import Path
     page = (Path(__file__).resolve().parents[1] / "book" / "cli.md").read_text()
     quick = page.split("## Quick start", 1)[1].split("\n## ", 1)[0]
-    shown_csv = re.search(r"```csv\n(.*?)```", quick, re.S).group(1).strip().splitlines()
+    shown_csv = re.search(r"```text\n(t,y1.*?)```", quick, re.S).group(1).strip().splitlines()
     shown = json.loads(re.search(r"```json\n(.*?)```", quick, re.S).group(1))
     monkeypatch.setenv("KKL_FDI_ARTIFACTS", str(tmp_path / "no-build"))
     monkeypatch.chdir(tmp_path)
