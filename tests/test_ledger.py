@@ -176,6 +176,7 @@ def test_case_c_detection_delay_may_be_none(run):
     verdicts, rows = run(meta=_edit(("c", *S, "detection_delay"), None))
     assert all(verdicts.values()), verdicts
     assert "after –" in rows[2][1]
+    assert ledger.claim_rows(V, _edit(("c", *S, "detection_delay"), None))[2]["value"].startswith("detected, not")
 
 
 @pytest.mark.parametrize("rd, ok", [(4.74, True), (4.74 * 1.2, True), (4.74 * 0.8, True),
@@ -310,3 +311,33 @@ def test_missing_case_residuals_name_the_notebook(run):
     case_record_path("e", V).unlink()
     with pytest.raises(MissingArtifactError, match="06_fault_case"):
         ledger.claims(V, good_meta())
+
+
+# ------------------------------------------------------------------ the tables of notebook 07 and the front page
+def test_claims_are_claim_rows_in_three_columns(run):
+    _, rows = run()
+    full = ledger.claim_rows(V, good_meta())
+    assert rows == [(r["claim"], r["measured"], r["ok"]) for r in full]
+    assert [r["key"] for r in full] == ROWS
+    assert all(r["short"] and r["paper"] and r["value"] for r in full)
+    assert full[5]["paper"] == "r_Δ = 4.74"
+
+
+def test_ledger_table_names_its_columns_and_marks_each_verdict(run):
+    meta = _edit(("a", *S, "isolated_healthy"), [2])
+    run(meta=meta)
+    rows = {V: ledger.claim_rows(V, meta)}
+    other = copy.deepcopy(rows[V])
+    for r in other:
+        r["ok"] = True
+    rows = {"geometry": other, **rows}            # the paper's observer still comes first
+    t = ledger.ledger_table(rows)
+    assert t.header == ["claim", "paper's value", "rebuilt, paper's observer", "rebuilt, geometry observer"]
+    assert t.rows[0][2].startswith("✗ not reproduced: with τ_emp") and t.rows[0][3].startswith("✓ reproduced: ")
+    assert all(r[2].startswith("✓ reproduced: ") for r in t.rows[1:])
+    g = ledger.glance_table(rows)
+    assert g.header == ["claim", "paper's value", "paper's observer", "geometry observer"]
+    assert g.rows[0][:3] == ["(a) failure of sensor 4", "detected and isolated",
+                             "✗ detected after 0.0100 s, isolated after 0.0200 s; healthy 2 isolated"]
+    html = g._repr_html_()
+    assert html.startswith("<table") and html.endswith("</table>") and html.count("<tr>") == len(ROWS) + 1

@@ -31,6 +31,17 @@ def test_each_names_the_observers_only_when_there_are_several():
     assert each({"a": 1, "b": 2, "c": 3}, "", " %") == "1.0 % (a), 2.0 % (b) and 3.0 % (c)"
 
 
+def test_observers_phrase_reads_right_for_one_observer_or_several():
+    """The end of notebook 03's sentence "This page trains …" for every system."""
+    from kkl_fdi.book.pages import observers_phrase
+    assert observers_phrase(["geometry", "paper"], True) == (
+        "two observers, geometry (a design for phase networks) and paper (the paper's recipe)")
+    one = observers_phrase(["paper"], False)
+    assert one.startswith("one observer, paper (the paper's recipe): the geometry-aware observer is built on")
+    assert one.endswith("this system has none")
+    assert observers_phrase(["paper"], True) == "one observer, paper (the paper's recipe)"
+
+
 def test_no_notebook_repeats_a_heading_or_a_figure_name():
     """A notebook reads as one text in JupyterLab, whichever kind of system it runs for: the cells of the
     two kinds never repeat a heading or a figure's ``:name:`` (the text that differs is glued)."""

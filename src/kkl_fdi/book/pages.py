@@ -71,6 +71,26 @@ def each(values: dict, fmt: str = "", unit: str = "") -> str:
     return ", ".join(named[:-1]) + " and " + named[-1]
 
 
+#: How the text names an observer variant, and what it is in a few words.
+VARIANT_WORDS = {"paper": "the paper's recipe", "geometry": "a design for phase networks"}
+
+
+def observers_phrase(variants, phase_symmetric: bool) -> str:
+    """The observers a page trains, as the end of the sentence "This page trains …", for one observer or
+    several: ``"two observers, paper (the paper's recipe) and geometry (a design for phase networks)"``, or
+    ``"one observer, paper (the paper's recipe): the geometry-aware observer is built on the shift symmetry of
+    a phase network, and this system has none"`` on a system that is not a phase network."""
+    variants = list(variants)
+    named = [f"{v} ({VARIANT_WORDS[v]})" if v in VARIANT_WORDS else v for v in variants]
+    if len(named) == 1:
+        why = ("" if phase_symmetric or "geometry" in variants else
+               ": the geometry-aware observer is built on the shift symmetry of a phase network, and this system "
+               "has none")
+        return f"one observer, {named[0]}{why}"
+    count = {2: "two", 3: "three"}.get(len(named), str(len(named)))
+    return f"{count} observers, " + ", ".join(named[:-1]) + " and " + named[-1]
+
+
 #: The glued value of a part this build leaves out.
 NOT_RUN = "not run in this build"
 
