@@ -175,7 +175,7 @@ def test_render_folds_code_merges_the_parameters_and_drops_glue_plumbing():
                                              "metadata": {"tags": list(tags)}, "outputs": list(outputs)}
     nb = {"cells": [{"cell_type": "markdown", "source": "# Title", "metadata": {}},
                     cell("# Parameters\nn = 1\n", ["parameters"]),
-                    cell("# Parameters\nn = 5\n", ["injected-parameters"]),
+                    cell(f"# Parameters\nn = 5\nartifacts = \"{render.ROOT}/_build/a\"\n", ["injected-parameters"]),
                     cell("x = n + 1\nglue('k', x)", outputs=[glued]),
                     cell("for i in range(2):\n    glue(f'k{i}', i)\nx", outputs=[glued, shown]),
                     cell("import numpy"),
@@ -184,6 +184,7 @@ def test_render_folds_code_merges_the_parameters_and_drops_glue_plumbing():
     assert len(out) == 6                                            # the injected cell merged away
     params = out[1]
     assert params["source"].index("n = 1") < params["source"].index("n = 5")
+    assert 'artifacts = "_build/a"' in params["source"] and str(render.ROOT) not in params["source"]
     assert "hide-input" in params["metadata"]["tags"]
     assert params["metadata"]["mystnb"]["code_prompt_show"].startswith("How this page was run")
     assert out[2]["metadata"]["tags"] == ["remove-cell"]            # glue only, nothing shown

@@ -135,7 +135,8 @@ def fold_cells(nb: dict) -> dict:
     prose first, code folded.
 
     * the ``parameters`` cell and papermill's ``injected-parameters`` cell become one collapsed block,
-      "How this page was run" (the defaults, then this build's values, in the order papermill ran them);
+      "How this page was run" (the defaults, then this build's values, in the order papermill ran them;
+      the build's absolute paths written relative to the repository);
     * a cell that shows nothing and glues values for the prose (the plumbing between the results: the
       prose shows what it computed) is removed from the page;
     * every other code cell's source is folded behind a toggle (``hide-input``), its outputs shown.
@@ -148,9 +149,9 @@ def fold_cells(nb: dict) -> dict:
     injected = next((i for i, t in enumerate(tags) if "injected-parameters" in t), None)
     if params is not None and injected is not None:
         src = lambda c: "".join(c["source"]) if isinstance(c["source"], list) else c["source"]  # noqa: E731
-        cells[params]["source"] = (src(cells[params]).rstrip() + "\n\n# this build's values (papermill)\n"
-                                   + "\n".join(ln for ln in src(cells[injected]).splitlines()
-                                                if ln.strip() != "# Parameters"))
+        values = "\n".join(ln for ln in src(cells[injected]).splitlines() if ln.strip() != "# Parameters")
+        cells[params]["source"] = (src(cells[params]).rstrip() + "\n\n# this build's values (papermill; paths "
+                                   "relative to the repository)\n" + values.replace(str(ROOT) + os.sep, ""))
         del cells[injected], tags[injected]
     for i, c in enumerate(cells):
         if c.get("cell_type") != "code" or tags[i] & SHOWN:
