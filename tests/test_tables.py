@@ -23,7 +23,7 @@ def test_table_shows_every_row_without_index_nan_or_dtype():
     t = table(df, na={"delay": "never"}, units={"delay": "s"})
     html = t._repr_html_()
     assert html.count("<tr>") == 202 and "..." not in html and "NaN" not in html
-    assert "<th>delay [s]</th>" in html and "never" in html
+    assert "<th class=\"num\">delay [s]</th>" in html and "never" in html
     text = repr(table(pd.Series([1.0, 2.5], name="seconds (all records)")))
     assert "dtype" not in text and "Name:" not in text and "2.50" in text
 
@@ -31,3 +31,8 @@ def test_table_shows_every_row_without_index_nan_or_dtype():
 def test_unknown_column_is_named():
     with pytest.raises(KeyError, match="units names column"):
         table({"a": [1]}, units={"b": "s"})
+
+
+def test_numeric_columns_are_marked_for_right_alignment():
+    html = table({"method": ["a"], "delay": [0.5], "n": [3], "ok": [True]})._repr_html_()
+    assert '<td>a</td><td class="num">0.500</td><td class="num">3</td><td>yes</td>' in html

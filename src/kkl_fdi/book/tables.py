@@ -9,6 +9,7 @@ shows as one plain HTML table:
   the caller passes ``na="never"`` or a per-column dict);
 * booleans as "yes" / "no";
 * no index (unless ``index=True``), and every row shown: nothing is truncated with ``...``;
+* numeric columns marked (``class="num"``, right-aligned by the book's stylesheet), text left-aligned;
 * units go in the header (``units={"delay": "s"}`` makes the header ``delay [s]``).
 
 The text form (what a terminal, or JupyterLab without HTML, shows) holds the same cells.
@@ -57,13 +58,16 @@ class Table:
     """A formatted table: ``header`` (list of str) and ``rows`` (lists of str), shown as HTML in a
     notebook (``_repr_html_``) and as aligned text elsewhere (``__repr__``)."""
 
-    def __init__(self, header, rows, caption=None):
+    def __init__(self, header, rows, caption=None, numeric=None):
         self.header, self.rows, self.caption = list(header), [list(r) for r in rows], caption
+        self.numeric = list(numeric) if numeric is not None else [False] * len(self.header)
 
     def _repr_html_(self) -> str:
         cap = f"<caption>{html.escape(self.caption)}</caption>" if self.caption else ""
-        head = "".join(f"<th>{html.escape(h)}</th>" for h in self.header)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in self.rows)
+        num = [' class="num"' if n else "" for n in self.numeric]
+        head = "".join(f"<th{k}>{html.escape(h)}</th>" for h, k in zip(self.header, num))
+        body = "".join("<tr>" + "".join(f"<td{k}>{html.escape(c)}</td>" for c, k in zip(r, num)) + "</tr>"
+                       for r in self.rows)
         return (f'<table class="kkl-table">{cap}<thead><tr>{head}</tr></thead>'
                 f"<tbody>{body}</tbody></table>")
 
@@ -112,4 +116,6 @@ def table(data, digits: int = 3, na="–", units: dict | None = None, index: boo
             for r in data.itertuples(index=False, name=None)]
     header = [(columns or {}).get(n, n) for n in names]
     header = [f"{h} [{(units or {})[n]}]" if n in (units or {}) else h for h, n in zip(header, names)]
-    return Table(header, rows, caption)
+    numeric = [pd.api.types.is_numeric_dtype(data[c]) and not pd.api.types.is_bool_dtype(data[c])
+               for c in data.columns]
+    return Table(header, rows, caption, numeric)
