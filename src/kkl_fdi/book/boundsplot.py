@@ -101,12 +101,8 @@ def residuals_figure(t, resid: dict, tau: dict, unit: str = ""):
 def each3(values: dict, unit: str = "") -> str:
     """One number per observer for the text, written as the book's tables write it (three significant
     figures, :func:`kkl_fdi.book.tables.fmt_value`: ``32132``, ``7.34e+06``, ``∞``), so the prose and the
-    tables of a page agree; ``unit`` follows each number. One observer: just the number."""
-    parts = [fmt_value(x, 3) + unit for x in values.values()]
-    return parts[0] if len(parts) == 1 else " and ".join(f"{p} ({k})" for p, k in zip(parts, values))
-
-
-_each = each3
+    tables of a page agree: :func:`kkl_fdi.book.pages.each` with that formatter."""
+    return each(values, fmt=lambda x: fmt_value(x, 3), unit=unit)
 
 
 def _verdict(ok: bool, why: str) -> str:
@@ -178,8 +174,8 @@ def contraction_status(products: dict, sampled: dict) -> str:
     """Proposition 1 needs ℓ_θℓ_η < 1: ``products`` (certified) and ``sampled`` (lower bounds) per observer."""
     ok = all(p < 1 for p in products.values())
     if ok:
-        return _verdict(True, f"the certified ℓ_θℓ_η is {_each(products)}, below 1")
+        return _verdict(True, f"the certified ℓ_θℓ_η is {each3(products)}, below 1")
     low = all(s >= 1 for s in sampled.values())
-    return ("no, vacuous: the certified ℓ_θℓ_η is " + _each(products) +
+    return ("no, vacuous: the certified ℓ_θℓ_η is " + each3(products) +
             (", and even the sampled lower bounds multiply to more than 1" if low else
-             ", though the sampled lower bounds multiply to " + _each(sampled)))
+             ", though the sampled lower bounds multiply to " + each3(sampled)))

@@ -63,8 +63,9 @@ def build_summary(records) -> dict:
 def each(values: dict, fmt: str = "", unit: str = "") -> str:
     """One number per observer as a phrase for the text: ``"0.12 rad (paper) and 0.034 rad (geometry)"``,
     or just ``"0.12 rad"`` when there is one observer, so one sentence reads right for any system.
-    ``fmt`` is a format spec (``".3g"``), ``unit`` follows each number (``" rad"``, ``" %"``)."""
-    parts = [f"{float(x):{fmt}}{unit}" for x in values.values()]
+    ``fmt`` is a format spec (``".3g"``) or a function of the number (``kkl_fdi.book.tables.fmt_value``),
+    ``unit`` follows each number (``" rad"``, ``" %"``)."""
+    parts = [(fmt(x) if callable(fmt) else f"{float(x):{fmt}}") + unit for x in values.values()]
     if len(parts) == 1:
         return parts[0]
     named = [f"{p} ({k})" for p, k in zip(parts, values)]

@@ -199,20 +199,3 @@ def confusion(ax, M, title: str = ""):
     ax.set_xlabel("isolated sensor")
     ax.set_ylabel("true sensor")
     ax.set_title(title, fontsize=9)
-
-
-def delay_fa(ax, cur, cls: str, methods, metric: str = "delay_median"):
-    """Median detection delay (or another column of :func:`kkl_fdi.benchmark.curve`) against the
-    false-alarm rate per fault-free run, one line per method, traced by the threshold multiplier;
-    the calibrated point (multiplier 1) is circled."""
-    for m in methods:
-        c = cur[(cur["method"] == m) & (cur["class"] == cls)].sort_values("multiplier")
-        if c.empty:
-            continue
-        line, = ax.plot(100 * c["fa_runs"], c[metric], marker=".", label=m)
-        one = c[c["multiplier"] == 1.0]
-        ax.plot(100 * one["fa_runs"], one[metric], "o", mfc="none", ms=9, color=line.get_color())
-    ax.set_xlabel("false alarms [% of fault-free runs]")
-    ax.set_ylabel({"delay_median": "median detection delay [s]", "detection": "detection rate",
-                   "isolation": "isolation accuracy"}.get(metric, metric))
-    ax.set_title(cls, fontsize=9)
