@@ -1,4 +1,5 @@
-"""The bounds of Sec. III, evaluated numerically: Prop. 1, Lemma 1, Lemma exp_ineq, Prop. 2, τ_i, r_Δ, and
+"""The bounds of Sec. III, evaluated numerically: Prop. 1, Lemma 1, the exponential-bounds lemma (``lem-exp``,
+the paper's appendix lemma ``exp_ineq``), Prop. 2, τ_i, r_Δ, and
 the empirical thresholds the book uses beside them (τ_emp, the noise-aware variants of r_Δ).
 
 Notation as in the paper: ℓ_h, ℓ_{h_i} (output map), κ(V), c, ‖B‖ (design), ℓ_θ, ℓ_η (networks),
@@ -19,7 +20,7 @@ import numpy as np
 from .utils import wrap
 
 
-# ----------------------------------------------------------------------------- Lemma exp_ineq
+# ----------------------------------------------------------------------------- the exponential-bounds lemma (lem-exp)
 def exp_bound_check(design, t: np.ndarray) -> dict:
     """Check ‖exp(At)‖ ≤ κ(V)e^{−ct} and ∫₀ᵗ‖exp(Aτ)B‖dτ ≤ (κ(V)/c)‖B‖(1 − e^{−ct}) on a grid.
 

@@ -4,8 +4,9 @@ A :class:`Dataset` holds trajectories x (P, T, n_x), the clean outputs h(x), the
 y = h(x) + v, and the filter state z driven by y (book eq-observer, the paper's observer_state), on the
 grid t. The filter is started at z0 = (−A)^{-1}B y0 and its initial condition is forgotten after
 ``burn_in`` seconds:
-‖exp(At)‖ ≤ κ(V)e^{−ct} (Lemma exp_ineq), so with c = 15 a burn-in of 1 s leaves e^{−15} ≈ 3·10⁻⁷
-of the initial error. Samples with t < burn_in are never used for training or for error statistics.
+‖exp(At)‖ ≤ κ(V)e^{−ct} (the exponential-bounds lemma, ``lem-exp`` of the theory page, the paper's
+appendix lemma ``exp_ineq``), so with c = 15 a burn-in of 1 s leaves e^{−15} ≈ 3·10⁻⁷ of the initial
+error. Samples with t < burn_in are never used for training or for error statistics.
 
 Noise: w, v ~ N(0, 0.02) in Sec. IV-B is read as a *standard deviation* σ = 0.02 (so variance
 4·10⁻⁴); w is held constant over each sample interval, v is drawn independently at each sample.

@@ -119,7 +119,8 @@ class ObserverDesign:
         }
 
     def burn_in_time(self, tol: float = 1e-6) -> float:
-        """Time after which ‖exp(At) z̃0‖ ≤ tol ‖z̃0‖ (Lemma exp_ineq): t = ln(κ(V)/tol)/c."""
+        """Time after which ‖exp(At) z̃0‖ ≤ tol ‖z̃0‖ (the exponential-bounds lemma, ``lem-exp`` of the
+        theory page, the paper's appendix lemma ``exp_ineq``): t = ln(κ(V)/tol)/c."""
         ch = self.checks()
         return float(np.log(ch["kappa_V"] / tol) / ch["c"])
 
