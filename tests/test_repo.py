@@ -193,6 +193,36 @@ def test_render_folds_code_merges_the_parameters_and_drops_glue_plumbing():
     assert out[5]["metadata"]["tags"] == ["remove-input"]           # its own tag kept
 
 
+def test_a_figure_glue_shows_in_jupyterlab_and_once_on_the_page():
+    """kkl_fdi.book.pages.glue displays a figure too (JupyterLab's MyST has no glue:figure, so a reader who
+    runs the notebook there sees it under its code), and the render gives that displayed copy the glue
+    prefix, so the page shows the figure only where it is pasted; a number stays undisplayed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from IPython.core.interactiveshell import InteractiveShell
+    from IPython.utils.capture import capture_output
+
+    from kkl_fdi.book import pages
+    InteractiveShell.instance()
+    fig = plt.figure()
+    with capture_output() as cap:
+        pages.glue("fig_x", fig)
+        pages.glue("n_x", 3)
+    plt.close(fig)
+    shown = [o for o in cap.outputs if any(not k.startswith("application/papermill") for k in o.data)]
+    assert [o.metadata["scrapbook"]["name"] for o in shown] == ["fig_x"]
+    assert pages.is_figure(fig) and not pages.is_figure(3.0)
+    render = _render()
+    out = {"output_type": "display_data", "data": {"image/png": "AAAA", "text/plain": "<Figure>"},
+           "metadata": {"scrapbook": {"name": "fig_x", "mime_prefix": ""}}}
+    cell = {"cell_type": "code", "source": "glue('fig_x', fig)", "metadata": {"tags": ["hide-input"]},
+            "outputs": [out]}
+    render.fold_cells({"cells": [cell]})
+    assert set(out["data"]) == {render.GLUE_PREFIX + "image/png", render.GLUE_PREFIX + "text/plain"}
+    assert out["metadata"]["scrapbook"]["mime_prefix"] == render.GLUE_PREFIX
+
+
 def test_render_writes_the_intro_figures_and_names_a_missing_one(tmp_path):
     """The intro's figures are the PNGs glued in the executed notebooks; a missing one stops the render
     naming the notebook and the key, instead of a broken image on the front page."""

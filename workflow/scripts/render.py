@@ -130,6 +130,21 @@ def _visible(output: dict) -> bool:
     return not (output.get("metadata") or {}).get("scrapbook")
 
 
+#: myst-nb's key prefix of a glued value that is not displayed (``myst_nb.ext.glue.GLUE_PREFIX``).
+GLUE_PREFIX = "application/papermill.record/"
+
+
+def undisplay_glues(cell: dict) -> None:
+    """Hide the displayed copy of each value ``cell`` glued with ``display=True`` (the book's figures, which
+    ``kkl_fdi.book.pages.glue`` also displays for a JupyterLab reader): its keys get myst-nb's glue prefix,
+    so the page shows it only where a ``glue:figure`` or ``glue`` pastes it."""
+    for o in cell.get("outputs", []):
+        sb = (o.get("metadata") or {}).get("scrapbook")
+        if sb and not sb.get("mime_prefix") and "data" in o:
+            o["data"] = {k if k.startswith(GLUE_PREFIX) else GLUE_PREFIX + k: v for k, v in o["data"].items()}
+            sb["mime_prefix"] = GLUE_PREFIX
+
+
 def fold_cells(nb: dict) -> dict:
     """The site's reading order for an executed notebook ``nb`` (a dict, changed in place and returned):
     prose first, code folded.
@@ -139,7 +154,9 @@ def fold_cells(nb: dict) -> dict:
       the build's absolute paths written relative to the repository);
     * a cell that shows nothing and glues values for the prose (the plumbing between the results: the
       prose shows what it computed) is removed from the page;
-    * every other code cell's source is folded behind a toggle (``hide-input``), its outputs shown.
+    * every other code cell's source is folded behind a toggle (``hide-input``), its outputs shown;
+    * a glued value that its cell also displayed (a figure, for JupyterLab) shows only where it is pasted
+      (:func:`undisplay_glues`).
 
     A cell already tagged with one of :data:`SHOWN` keeps its tags. The notebooks in ``notebooks/`` are
     not touched: opened in JupyterLab they show all their code."""
@@ -154,7 +171,10 @@ def fold_cells(nb: dict) -> dict:
                                    "relative to the repository)\n" + values.replace(str(ROOT) + os.sep, ""))
         del cells[injected], tags[injected]
     for i, c in enumerate(cells):
-        if c.get("cell_type") != "code" or tags[i] & SHOWN:
+        if c.get("cell_type") != "code":
+            continue
+        undisplay_glues(c)
+        if tags[i] & SHOWN:
             continue
         md = c.setdefault("metadata", {})
         source = "".join(c["source"]) if isinstance(c["source"], list) else c["source"]

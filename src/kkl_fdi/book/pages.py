@@ -4,13 +4,25 @@ from __future__ import annotations
 import numpy as np
 
 
-def glue(name: str, value, display: bool = False):
+def glue(name: str, value, display: bool | None = None):
     """``myst_nb.glue`` that stores numpy scalars as plain Python numbers, so that format specs such as
-    ``{glue:text}`key:.3f``` work on every glued number (myst-nb cannot format ``np.float64(...)``)."""
+    ``{glue:text}`key:.3f``` work on every glued number (myst-nb cannot format ``np.float64(...)``).
+
+    ``display`` None: a matplotlib figure is displayed too, any other value is not. A reader who runs the
+    notebook in JupyterLab, whose MyST extension has no ``glue:figure``, then sees each figure under the
+    code that drew it; the book's render hides that copy (``workflow/scripts/render.py``,
+    ``fold_cells``), so the page shows the figure once, where its ``glue:figure`` stands."""
     from myst_nb import glue as _glue
     if isinstance(value, np.generic):
         value = value.item()
+    if display is None:
+        display = is_figure(value)
     return _glue(name, value, display=display)
+
+
+def is_figure(value) -> bool:
+    """Whether ``value`` is a matplotlib figure (without importing matplotlib)."""
+    return type(value).__module__.startswith("matplotlib") and hasattr(value, "savefig")
 
 
 #: Cell tags that make one notebook serve every kind of system: a cell tagged ``phase-network`` is kept
