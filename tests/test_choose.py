@@ -79,3 +79,16 @@ def test_speeds_times_the_detectors_that_detect_builds():
         assert out[m]["offline_per_s"] > 0 and math.isfinite(out[m]["offline_per_s"])
     with pytest.raises(ValueError, match="^n_online"):
         choose.speeds(d, obs, ["paper"], n_online=300, n_record=200)
+
+
+def test_the_page_table_has_a_row_per_quantity_and_a_column_per_method():
+    from kkl_fdi.book.tables import fmt_value
+    speed = {"paper": {"online_us": 80.0, "offline_per_s": 2e5}, "cusum-r": {"online_us": 90.0, "offline_per_s": 1e5}}
+    rows = choose.which_detector(_summary(), _cost(), speed)
+    rows[0]["delay, smooth"] = None
+    t = choose.transposed(rows, fmt_value)
+    assert list(t) == ["quantity", "paper", "cusum-r (default)"]
+    assert t["quantity"] == list(choose.LABELS.values())
+    k = list(choose.LABELS)
+    assert t["paper"][k.index("false alarms per day")] == "2.00" and t["paper"][k.index("delay, smooth")] == "never"
+    assert t["cusum-r (default)"][k.index("95 % CI per day")] == "[0.00, 3.70]"

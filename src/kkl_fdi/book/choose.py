@@ -94,6 +94,22 @@ def which_detector(summ: dict, cost, speed: dict) -> list[dict]:
 
 UNITS = {"delay, abrupt": "s", "delay, smooth": "s"}
 
+#: The rows of the page's table (:func:`transposed`): a quantity each, with its unit.
+LABELS = {"what it is": "what it is", "false alarms per day": "false alarms per day, measured",
+          "95 % CI per day": "… its 95 % interval", "detection %": "faulty records detected [%]",
+          "isolation %": "faulty records isolated [%]", "delay, abrupt": "median delay, abrupt faults [s]",
+          "delay, smooth": "median delay, smooth and growing faults [s]",
+          "online µs per sample": "online, per sample [µs]", "offline samples per s": "offline [samples/s]"}
+
+
+def transposed(rows: list[dict], fmt) -> dict:
+    """The table as the page shows it: one row per quantity (:data:`LABELS`), one column per method, so it
+    fits the page's width however many quantities it has. ``fmt`` formats a number (the book's table
+    formatter, :func:`kkl_fdi.book.tables.fmt_value`); None reads "never" (no record of the class was
+    detected)."""
+    cell = lambda v: "never" if v is None else v if isinstance(v, str) else fmt(v)   # noqa: E731
+    return {"quantity": list(LABELS.values()), **{r["--method"]: [cell(r[k]) for k in LABELS] for r in rows}}
+
 
 def finite(rows) -> bool:
     """Whether every number of the table is finite: a NaN rate would read as a method with no alarms."""
