@@ -198,6 +198,31 @@ def test_display_math_problems_from_measurements():
                    "(all pages) at 800 px: the harness did not finish in Chromium"]
 
 
+# -- wide-table
+
+def test_wide_table_problems_from_measurements():
+    results = [{"page": "/p.html", "tables": [{"head": "method", "where": "s", "over": 110},
+                                             {"head": "kind", "where": "s", "over": 0}]},
+               {"page": "/q.html", "error": "TypeError"}]
+    assert cs.wide_table_problems(results) == [
+        "p.html#s: the table headed 'method' is 110 px wider than its box at 1400 px",
+        "q.html: not measured (TypeError)"]
+    assert cs.wide_table_problems(None) == ["(all pages) at 1400 px: the table harness did not finish in Chromium"]
+
+
+@pytest.mark.skipif(cs.chromium() is None, reason="needs Chromium")
+def test_a_table_wider_than_the_column_fails_in_chromium(tmp_path):
+    """A real browser: a table of 30 wide columns in a 900-px column overflows; a two-column one does not."""
+    narrow = "<table><tr><th>a</th><th>b</th></tr><tr><td>1</td><td>2</td></tr></table>"
+    wide = "<table><tr>" + "".join(f"<th>column_number_{i}</th>" for i in range(30)) + "</tr></table>"
+    style = "<style>article{width:900px} div.box{overflow-x:auto}</style>"
+    for body, n_bad in ((narrow, 0), (f'<div class="box">{wide}</div>', 1)):
+        site = site_with(tmp_path, page(output=body, head=style))
+        with cs.Server(site) as srv:
+            bad = cs.wide_table_problems(cs.measure_tables(site, cs.chromium(), srv))
+        assert len(bad) == n_bad, bad
+
+
 # -- the command line
 
 def test_only_and_exit_status(tmp_path, capsys):

@@ -13,6 +13,9 @@ Checks, each reported by name with its number of problems and a list of them (pa
   waits for ``MathJax.startup.promise`` and the fonts, and compares each equation's width to its parent's
   content width and to the right edge of the text column, with 2 px of tolerance. An equation that only fits
   by scrolling counts as overflowing. (The same run reports, for the record, the bytes of .js each page loaded);
+* ``wide-table``: no table of a page's article is wider than its box at a window of 1400 px (measured in
+  Chromium, every page in a same-origin iframe, 2 px of tolerance): a table that only fits by scrolling
+  hides its right-hand columns from a reader, who sees them clipped at the column's edge;
 * ``truncated-table``: no cell output shows a table truncated by pandas (``...`` rows or cells, an
   "N rows × M columns" footer, ``[N rows x M columns]``, ``Length: N``);
 * ``raw-repr``: no raw Python repr in the results (cell outputs and glued text) or the prose: ``NaN``,
@@ -59,9 +62,10 @@ PAGES = ["book/intro.html", "notebooks/06_case_a.html", "notebooks/07_fig2.html"
 WIDTHS = (1400, 800)
 TOLERANCE_PX = 2
 SCRIPT_BYTES_MAX = 4_000_000  # bytes of script per page; 2,943,189 when set (see the docstring)
-CHECKS = ("internal-links", "browser-pages", "display-math-overflow", "truncated-table", "raw-repr",
+CHECKS = ("internal-links", "browser-pages", "display-math-overflow", "wide-table", "truncated-table", "raw-repr",
           "figure-without-caption", "script-bytes")
-BROWSER_CHECKS = ("browser-pages", "display-math-overflow")
+BROWSER_CHECKS = ("browser-pages", "display-math-overflow", "wide-table")
+TABLE_WIDTH = 1400   # the window of the wide-table check (px)
 LIST_MAX = 25  # problems listed per check unless --all
 
 
@@ -648,6 +652,77 @@ async function measure(page) {
 </script></body></html>"""
 
 
+TABLE_HARNESS = r"""<!doctype html><html><head><meta charset="utf-8"><title>table widths</title></head><body>
+<pre id="result">pending</pre><script>
+const PAGES = __PAGES__, W = __WIDTH__;
+async function measure(page) {
+  const f = document.createElement('iframe');
+  f.style.cssText = `width:${W}px;height:900px;border:0;display:block`;
+  document.body.appendChild(f);
+  await new Promise(r => { f.onload = r; f.src = page; });
+  const d = f.contentWindow.document, res = {page, tables: []};
+  try { await d.fonts.ready; } catch (e) {}
+  const col = d.querySelector('article.bd-article') || d.querySelector('main') || d.body;
+  const right = col.getBoundingClientRect().right;
+  for (const t of col.querySelectorAll('table')) {
+    const box = t.parentElement, sec = t.closest('section[id]');
+    const head = (t.querySelector('th') || t.querySelector('td') || t).textContent.trim().slice(0, 80);
+    res.tables.push({head, where: sec ? sec.id : '', over: Math.round(Math.max(t.scrollWidth - box.clientWidth,
+                     t.getBoundingClientRect().right - right))});
+  }
+  f.remove();
+  return res;
+}
+(async () => {
+  const out = [];
+  for (const p of PAGES) { try { out.push(await measure(p)); } catch (e) { out.push({page: p, error: String(e)}); } }
+  document.getElementById('result').textContent = JSON.stringify(out);
+})();
+</script></body></html>"""
+
+
+def measure_tables(site: Path, browser: str, srv: Server, width: int = TABLE_WIDTH) -> list[dict] | None:
+    """How far each table of every page reaches past its box at a window of ``width`` px, measured in one
+    Chromium that loads the pages one after the other in an iframe; None when the harness did not finish."""
+    pages = [f"/{p.relative_to(site).as_posix()}" for p in site_pages(site)]
+    path = "/__check__/tables.html"
+    srv.extra[path] = TABLE_HARNESS.replace("__PAGES__", json.dumps(pages)).replace("__WIDTH__", str(width)).encode()
+    with tempfile.TemporaryDirectory() as prof:
+        proc = subprocess.Popen([browser, *FLAGS, f"--user-data-dir={prof}", f"--window-size={width + 40},1000",
+                                 "--virtual-time-budget=300000", "--dump-dom", srv.url + path],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        try:
+            dom, _ = proc.communicate(timeout=300)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            dom, _ = proc.communicate()
+    m = re.search(r'<pre id="result">(.*?)</pre>', dom or "", re.S)
+    try:
+        return json.loads(html.unescape(m.group(1))) if m else None
+    except json.JSONDecodeError:
+        return None
+
+
+def wide_table_problems(results: list[dict] | None, width: int = TABLE_WIDTH, tol: int = TOLERANCE_PX) -> list[str]:
+    """One problem per table wider than its box by more than ``tol`` px (page, section, its first header
+    and by how much), per page the harness could not load, or one when the harness did not finish."""
+    if results is None:
+        return [f"(all pages) at {width} px: the table harness did not finish in Chromium"]
+    bad = []
+    for r in results:
+        page = r["page"].lstrip("/")
+        if "error" in r:
+            bad.append(f"{page}: not measured ({r['error']})")
+            continue
+        for t in r["tables"]:
+            if t["over"] > tol:
+                bad.append(f"{page}#{t['where']}: the table headed {t['head']!r} is {t['over']} px wider than its "
+                           f"box at {width} px")
+    n = sum(len(r.get("tables", [])) for r in results)
+    print(f"[site]   {width} px: {n} tables on {len(results)} pages measured")
+    return bad
+
+
 def display_math_pages(site: Path) -> list[Path]:
     """Pages whose HTML may hold display math: a div.math, or, on a page that loads MathJax, $$, \\[ or
     \\begin{ for it to find."""
@@ -778,6 +853,9 @@ def main(argv=None) -> int:
             if loaded:
                 top = max(loaded, key=loaded.get)
                 print(f"[site]   (for the record: .js bytes loaded in Chromium, at most {loaded[top]:,} on {top})")
+        if "wide-table" in only:
+            run("wide-table", lambda: wide_table_problems(measure_tables(site, browser, srv)) if browser
+                else no_browser)
     if "truncated-table" in only:
         run("truncated-table", lambda: check_truncated_tables(site))
     if "raw-repr" in only:
