@@ -608,14 +608,58 @@ def check_pages(site: Path, browser: str, srv: Server) -> list[str]:
     return bad
 
 
-HARNESS = r"""<!doctype html><html><head><meta charset="utf-8"><title>math widths</title></head><body>
+#: A harness page (:func:`harness_page`): it loads each page of PAGES in a same-origin iframe W px wide,
+#: calls ``measure(page, f)`` on it (``f``: the iframe), and writes the results as JSON into #result.
+HARNESS_FRAME = r"""<!doctype html><html><head><meta charset="utf-8"><title>__TITLE__</title></head><body>
 <pre id="result">pending</pre><script>
 const PAGES = __PAGES__, W = __WIDTH__;
-async function measure(page) {
+async function load(page) {
   const f = document.createElement('iframe');
   f.style.cssText = `width:${W}px;height:900px;border:0;display:block`;
   document.body.appendChild(f);
   await new Promise(r => { f.onload = r; f.src = page; });
+  return f;
+}
+__MEASURE__
+(async () => {
+  const out = [];
+  for (const p of PAGES) {
+    try { const f = await load(p); out.push(await measure(p, f)); f.remove(); }
+    catch (e) { out.push({page: p, error: String(e)}); }
+  }
+  document.getElementById('result').textContent = JSON.stringify(out);
+})();
+</script></body></html>"""
+
+
+def harness_page(title: str, measure_js: str, pages: list[str], width: int) -> bytes:
+    """The harness page (:data:`HARNESS_FRAME`) with its ``measure`` function, pages and width."""
+    return (HARNESS_FRAME.replace("__TITLE__", title).replace("__MEASURE__", measure_js)
+            .replace("__PAGES__", json.dumps(pages)).replace("__WIDTH__", str(width)).encode())
+
+
+def harness_chromium(browser: str, srv: Server, path: str, width: int, profile) -> subprocess.Popen:
+    """A headless Chromium that runs the harness page at ``path`` in a window ``width`` px wide."""
+    return subprocess.Popen([browser, *FLAGS, f"--user-data-dir={profile}", f"--window-size={width + 40},1000",
+                             "--virtual-time-budget=300000", "--dump-dom", srv.url + path],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def harness_result(proc: subprocess.Popen, timeout: float) -> list | None:
+    """The JSON the harness wrote into #result, or None when it did not finish within ``timeout`` s."""
+    try:
+        dom, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        dom, _ = proc.communicate()
+    m = re.search(r'<pre id="result">(.*?)</pre>', dom or "", re.S)
+    try:
+        return json.loads(html.unescape(m.group(1))) if m else None
+    except json.JSONDecodeError:
+        return None
+
+
+MATH_MEASURE = r"""async function measure(page, f) {
   const w = f.contentWindow, d = w.document, res = {page, eqs: [], js: []};
   if (w.MathJax && w.MathJax.startup && w.MathJax.startup.promise) {
     try { await w.MathJax.startup.promise; } catch (e) { res.error = 'MathJax: ' + e; }
@@ -641,25 +685,11 @@ async function measure(page) {
   }
   for (const e of w.performance.getEntriesByType('resource'))
     if (/\.js(\?|$)/.test(e.name)) res.js.push([e.name.replace(location.origin, ''), e.decodedBodySize]);
-  f.remove();
   return res;
-}
-(async () => {
-  const out = [];
-  for (const p of PAGES) { try { out.push(await measure(p)); } catch (e) { out.push({page: p, error: String(e)}); } }
-  document.getElementById('result').textContent = JSON.stringify(out);
-})();
-</script></body></html>"""
+}"""
 
 
-TABLE_HARNESS = r"""<!doctype html><html><head><meta charset="utf-8"><title>table widths</title></head><body>
-<pre id="result">pending</pre><script>
-const PAGES = __PAGES__, W = __WIDTH__;
-async function measure(page) {
-  const f = document.createElement('iframe');
-  f.style.cssText = `width:${W}px;height:900px;border:0;display:block`;
-  document.body.appendChild(f);
-  await new Promise(r => { f.onload = r; f.src = page; });
+TABLE_MEASURE = r"""async function measure(page, f) {
   const d = f.contentWindow.document, res = {page, tables: []};
   try { await d.fonts.ready; } catch (e) {}
   const col = d.querySelector('article.bd-article') || d.querySelector('main') || d.body;
@@ -670,15 +700,8 @@ async function measure(page) {
     res.tables.push({head, where: sec ? sec.id : '', over: Math.round(Math.max(t.scrollWidth - box.clientWidth,
                      t.getBoundingClientRect().right - right))});
   }
-  f.remove();
   return res;
-}
-(async () => {
-  const out = [];
-  for (const p of PAGES) { try { out.push(await measure(p)); } catch (e) { out.push({page: p, error: String(e)}); } }
-  document.getElementById('result').textContent = JSON.stringify(out);
-})();
-</script></body></html>"""
+}"""
 
 
 def measure_tables(site: Path, browser: str, srv: Server, width: int = TABLE_WIDTH) -> list[dict] | None:
@@ -686,21 +709,9 @@ def measure_tables(site: Path, browser: str, srv: Server, width: int = TABLE_WID
     Chromium that loads the pages one after the other in an iframe; None when the harness did not finish."""
     pages = [f"/{p.relative_to(site).as_posix()}" for p in site_pages(site)]
     path = "/__check__/tables.html"
-    srv.extra[path] = TABLE_HARNESS.replace("__PAGES__", json.dumps(pages)).replace("__WIDTH__", str(width)).encode()
+    srv.extra[path] = harness_page("table widths", TABLE_MEASURE, pages, width)
     with tempfile.TemporaryDirectory() as prof:
-        proc = subprocess.Popen([browser, *FLAGS, f"--user-data-dir={prof}", f"--window-size={width + 40},1000",
-                                 "--virtual-time-budget=300000", "--dump-dom", srv.url + path],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        try:
-            dom, _ = proc.communicate(timeout=300)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            dom, _ = proc.communicate()
-    m = re.search(r'<pre id="result">(.*?)</pre>', dom or "", re.S)
-    try:
-        return json.loads(html.unescape(m.group(1))) if m else None
-    except json.JSONDecodeError:
-        return None
+        return harness_result(harness_chromium(browser, srv, path, width, prof), timeout=300)
 
 
 def wide_table_problems(results: list[dict] | None, width: int = TABLE_WIDTH, tol: int = TOLERANCE_PX) -> list[str]:
@@ -744,27 +755,12 @@ def measure_display_math(site: Path, browser: str, srv: Server, widths=WIDTHS) -
     tmp = tempfile.TemporaryDirectory()
     for w in widths:
         path = f"/__check__/math-{w}.html"
-        srv.extra[path] = HARNESS.replace("__PAGES__", json.dumps(pages)).replace("__WIDTH__", str(w)).encode()
-        prof = Path(tmp.name) / str(w)
-        procs[w] = subprocess.Popen([browser, *FLAGS, f"--user-data-dir={prof}", f"--window-size={w + 40},1000",
-                                     "--virtual-time-budget=300000", "--dump-dom", srv.url + path],
-                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    results = {}
+        srv.extra[path] = harness_page("math widths", MATH_MEASURE, pages, w)
+        procs[w] = harness_chromium(browser, srv, path, w, Path(tmp.name) / str(w))
     try:
-        for w, proc in procs.items():
-            try:
-                dom, _ = proc.communicate(timeout=240)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                dom, _ = proc.communicate()
-            m = re.search(r'<pre id="result">(.*?)</pre>', dom or "", re.S)
-            try:
-                results[w] = json.loads(html.unescape(m.group(1))) if m else None
-            except json.JSONDecodeError:
-                results[w] = None
+        return {w: harness_result(proc, timeout=240) for w, proc in procs.items()}
     finally:
         tmp.cleanup()
-    return results
 
 
 def display_math_problems(results: dict[int, list[dict] | None], tol: int = TOLERANCE_PX) -> list[str]:
