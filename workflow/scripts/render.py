@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+from myst_nb.ext.glue import GLUE_PREFIX  # the key prefix of a glued value that is not displayed
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 import jobs as J  # noqa: E402
@@ -130,8 +132,6 @@ def _visible(output: dict) -> bool:
     return not (output.get("metadata") or {}).get("scrapbook")
 
 
-#: myst-nb's key prefix of a glued value that is not displayed (``myst_nb.ext.glue.GLUE_PREFIX``).
-GLUE_PREFIX = "application/papermill.record/"
 
 
 def undisplay_glues(cell: dict) -> None:

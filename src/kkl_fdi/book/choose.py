@@ -7,23 +7,13 @@ Every figure comes from the long-run study of that page (``kkl_fdi.longrun.study
 this run, on this machine's CPU."""
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..benchmark import ABRUPT, SMOOTH, goal_table
 from ..longrun.choice import setting_label
+from .timing import _best
 
 WHAT = {"paper": "the paper's τ_i and r_Δ", "cusum-r": "a CUSUM on each r_i"}
-
-
-def _best(fn, repeat: int) -> float:
-    out = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        out = min(out, time.perf_counter() - t0)
-    return out
 
 
 def speeds(model_dir, obs, methods, n_online: int = 2000, n_record: int = 4000, repeat: int = 3,
@@ -52,6 +42,11 @@ def speeds(model_dir, obs, methods, n_online: int = 2000, n_record: int = 4000, 
     return out
 
 
+def _target(summ: dict) -> float:
+    """The false alarms per day of the default daily calibration (the one ``detect`` runs)."""
+    return summ["calibration"]["calibrations"][summ["default"]]["false_alarms_per_day"]
+
+
 def validation(summ: dict) -> dict:
     """The measured false alarms per day of each method's default daily calibration, on the validation
     records (``summ``: the long-run summary): {method: {'alarms', 'per_day', 'per_day_95ci'}}."""
@@ -70,8 +65,7 @@ def which_detector(summ: dict, cost, speed: dict) -> list[dict]:
     fault class (abrupt; smooth and growing) over the detected ones, all at the method's default daily
     thresholds: what ``kkl-fdi detect`` runs. A delay is None where no record of the class was detected."""
     val = validation(summ)
-    target = summ["method"]["target_per_day"] if "method" in summ else summ["calibration"]["calibrations"][
-        summ["default"]]["false_alarms_per_day"]
+    target = _target(summ)
     goals = goal_table(cost, summ["cost"]["monitored_s"]).set_index(["method", "class"])
     rates = summ.get("method", {}).get("rates", {})
     default = summ.get("method", {}).get("default")
@@ -91,8 +85,6 @@ def which_detector(summ: dict, cost, speed: dict) -> list[dict]:
                      "offline samples per s": speed[m]["offline_per_s"] if m in speed else None})
     return rows
 
-
-UNITS = {"delay, abrupt": "s", "delay, smooth": "s"}
 
 #: The rows of the page's table (:func:`transposed`): a quantity each, with its unit.
 LABELS = {"what it is": "what it is", "false alarms per day": "false alarms per day, measured",
@@ -119,5 +111,5 @@ def finite(rows) -> bool:
 def n_faulty(summ: dict, cost) -> int:
     """The faulty records of the cost table that each row of :func:`which_detector` rests on (the same
     records for every method)."""
-    label = setting_label("paper", summ["calibration"]["calibrations"][summ["default"]]["false_alarms_per_day"])
+    label = setting_label("paper", _target(summ))
     return int(((cost["method"] == label) & (cost["kind"] != "none")).sum())
