@@ -367,6 +367,30 @@ def test_mathjax_is_copied_from_the_pip_package_without_npm(tmp_path, monkeypatc
     assert render.sync_tree(render.mathjax_source(), mj) == 0        # a second render copies nothing
 
 
+def test_a_pages_kernel_skips_the_rfc3987_parser(tmp_path):
+    """run_job.kernel_startup gives each page's kernel a startup file that keeps rfc3987-syntax out (its
+    parser cost every page 2.4 s at the first glue): a kernel started as a page's is, that then imports
+    nbformat as glue does, finds the module blocked, not loaded."""
+    code = f"""
+import sys
+from pathlib import Path
+sys.path.insert(0, {str(ROOT / "workflow" / "scripts")!r})
+import run_job, nbformat, papermill as pm
+run_job.kernel_startup(Path({str(tmp_path)!r}))
+nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(
+    "import sys, nbformat; print(repr(sys.modules.get('rfc3987_syntax', 'absent')))")])
+nb.metadata["kernelspec"] = {{"name": "python3", "display_name": "python3", "language": "python"}}
+nbformat.write(nb, {str(tmp_path / "in.ipynb")!r})
+pm.execute_notebook({str(tmp_path / "in.ipynb")!r}, {str(tmp_path / "out.ipynb")!r}, kernel_name="python3",
+                    progress_bar=False)
+print(nbformat.read({str(tmp_path / "out.ipynb")!r}, 4).cells[0].outputs[0]["text"].strip())
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.strip().splitlines()[-1] == "None"
+    assert (tmp_path / "ipython" / "profile_default" / "startup" / "00-kkl-fdi-build.py").is_file()
+
+
 def test_job_inputs_name_the_modules_each_job_imports():
     table = J.job_table()
     train = set(table["train_main_geometry"].inputs)
@@ -384,6 +408,18 @@ def test_benchmark_chunks_split_records_by_seed():
     assert sorted(j.params["job"] for j in chunks) == list(range(len(chunks)))
     gather = table["bench_main_sigma_0.02_gather"]
     assert all(f in gather.inputs for j in chunks for f in j.writes)
+
+
+def test_a_benchmark_run_with_banks_of_filters_is_split_into_more_jobs():
+    """A bank of filters costs several times a record's other methods, so the run that has them (the
+    ceiling's) gets jobs of about the cost of the others, up to one per seed, instead of two unequal ones."""
+    p = {"label": "x", "sigma": 0.02, "n_seeds": 3, "n_fault_free": 60, "methods": ["geometry", "ukf-cusum"]}
+    banks = {**p, "methods": p["methods"] + ["ceiling", "hybrid-glr", "hybrid-prior"]}
+    assert J.bench_chunks(p, 5) == 2            # 330 records, about RECORDS_PER_JOB each
+    assert J.bench_chunks(banks, 5) == 3        # one per seed: the most the split by seed allows
+    assert J.bench_record_seconds(banks["methods"]) > 3 * J.bench_record_seconds(p["methods"])
+    chunks = [j for j in J.job_table().values() if j.kind == "bench_chunk" and j.params["label"] == "ceiling"]
+    assert len(chunks) == 3 and len({j.records for j in chunks}) == 1
 
 
 def test_a_failing_notebook_stops_the_build_naming_the_cell_error(repo):

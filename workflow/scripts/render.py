@@ -20,7 +20,11 @@ import sys
 import time
 from pathlib import Path
 
-from myst_nb.ext.glue import GLUE_PREFIX  # the key prefix of a glued value that is not displayed
+# jsonschema (through nbformat) imports rfc3987-syntax when it is installed, and that package builds a
+# parser at import (2.4 s here) for a URI format check nbformat never uses: skipped here and in the
+# jupyter-book process below (JB_MAIN), as workflow/scripts/run_job.py does for the pages.
+sys.modules.setdefault("rfc3987_syntax", None)
+from myst_nb.ext.glue import GLUE_PREFIX  # noqa: E402  the key prefix of a glued value that is not displayed
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -241,9 +245,13 @@ def stage(fresh: bool = False) -> Path:
     return st
 
 
+#: The ``jupyter-book`` command, run by this interpreter without rfc3987-syntax (see the top of the file).
+JB_MAIN = ('import sys; sys.modules.setdefault("rfc3987_syntax", None); sys.argv[0] = "jupyter-book"; '
+           'from jupyter_book.cli.main import main; sys.exit(main())')
+
+
 def render(st: Path) -> None:
-    jb = Path(sys.executable).with_name("jupyter-book")
-    subprocess.run([str(jb), "build", str(st), "-W", "-n", "--keep-going"], check=True)
+    subprocess.run([sys.executable, "-c", JB_MAIN, "build", str(st), "-W", "-n", "--keep-going"], check=True)
     n = sync_tree(st / "_build" / "html", BUILD / "html")
     print(f"[render] site: {BUILD / 'html' / 'index.html'} ({n} file(s) updated)", flush=True)
 

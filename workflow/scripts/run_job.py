@@ -23,8 +23,10 @@ import traceback
 from pathlib import Path
 
 # jsonschema (through nbformat, through papermill) imports rfc3987-syntax when it is installed, and that
-# package builds a parser at import: a second per job, for a URI format check nbformat never uses.
+# package builds a parser at import: 2.4 s per process on this machine, for a URI format check nbformat
+# never uses. The runner skips it here, and each notebook's kernel through kernel_startup().
 sys.modules.setdefault("rfc3987_syntax", None)
+NO_RFC3987 = 'import sys\nsys.modules.setdefault("rfc3987_syntax", None)\n'   # the same, in a kernel
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -58,6 +60,7 @@ def run_notebook(job: J.Job, log) -> None:
     if job.chain != "main":
         params["artifacts"] = str(ROOT / job.artifacts)
     out = scratch / "executed.ipynb"
+    kernel_startup(scratch)
     err = os.dup(2)
     os.dup2(log.fileno(), 2)      # the kernel's own messages (it inherits fd 2) go to the job's log
     try:
@@ -75,6 +78,19 @@ def run_notebook(job: J.Job, log) -> None:
     nb = nbformat.read(str(out), as_version=4)
     title_page(nb, job)
     atomic_write_bytes(ROOT / job.executed, nbformat.writes(nb).encode())
+
+
+def kernel_startup(scratch: Path) -> Path:
+    """An IPython folder of the job's own (``$IPYTHONDIR``, which the kernel inherits) whose startup file
+    keeps rfc3987-syntax out of the kernel (:data:`NO_RFC3987`): the kernel's first ``glue`` imports
+    nbformat, and the parser that package builds at import cost each page 2.4 s. A folder per job, so two
+    jobs side by side never share IPython's history database; the user's own ~/.ipython is not read."""
+    d = scratch / "ipython"
+    startup = d / "profile_default" / "startup"
+    startup.mkdir(parents=True, exist_ok=True)
+    (startup / "00-kkl-fdi-build.py").write_text(NO_RFC3987)
+    os.environ["IPYTHONDIR"] = str(d)
+    return d
 
 
 def title_page(nb, job: J.Job) -> None:
