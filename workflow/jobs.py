@@ -47,8 +47,14 @@ RUNNER = "workflow/scripts/run_job.py"
 CHAIN = ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "06_fault_case", "08_bank",
          "09_benchmark")
 TEMPLATES = ("06_fault_case", "09_benchmark")
-#: Benchmark records per chunk job (records are split by their seed index, see kkl_fdi.benchmark).
+#: Benchmark records per chunk job (records are split by their seed index, see kkl_fdi.benchmark), for a run
+#: of KKL and UKF methods only; a run with banks of filters counts each record at its cost (bench_record_seconds).
 RECORDS_PER_JOB = 320
+#: Seconds per benchmark record on one core at paper scale, for the KKL and UKF methods together, and for
+#: each bank of filters (the ceiling, the hybrids: kkl_fdi.benchmark.ON_REQUEST) on top. From the job records
+#: of a paper-scale build: the σ = 0.02 chunks (about 330 records, no bank) take 70–125 s, the ceiling's
+#: chunks (three banks) about 0.9 s a record.
+RECORD_S, BANK_RECORD_S = 0.13, 0.4
 
 
 class RunFileError(ValueError):
@@ -470,13 +476,22 @@ def keys() -> dict:
 COST_KEYS = ("cost_seeds", "cost_fault_free")
 
 
+def bench_record_seconds(methods) -> float:
+    """The estimated seconds of one benchmark record for a run of ``methods`` (None: the default methods,
+    which run no bank of filters): RECORD_S, plus BANK_RECORD_S for each bank of filters it runs."""
+    from kkl_fdi.benchmark import ON_REQUEST
+    return RECORD_S + BANK_RECORD_S * sum(m in ON_REQUEST for m in (methods or []))
+
+
 def bench_chunks(params: dict, n_y: int) -> int:
-    """How many chunk jobs a benchmark run is split into: about RECORDS_PER_JOB records each, and never
-    more jobs than seeds (records are split by their seed index)."""
+    """How many chunk jobs a benchmark run is split into: jobs that cost about as much as RECORDS_PER_JOB
+    records of a run without banks (a run with banks of filters, whose records cost several times more,
+    gets more jobs), and never more jobs than seeds (records are split by their seed index)."""
     from kkl_fdi.benchmark import BenchmarkSpec
     spec = BenchmarkSpec.from_parameters(params)
     n = spec.n_records(n_y)
-    return max(1, min(math.ceil(n / RECORDS_PER_JOB), spec.n_seeds, spec.n_fault_free))
+    per_job = RECORDS_PER_JOB * RECORD_S / bench_record_seconds(spec.methods)
+    return max(1, min(math.ceil(n / per_job), spec.n_seeds, spec.n_fault_free))
 
 
 def observer_files(A: str, variant: str) -> list:
@@ -560,10 +575,8 @@ def estimate_seconds(job: Job) -> float:
         return 5 + 0.08 * p["epochs"] * 50 * p["hidden"] / 250
     if job.kind == "train_bank":
         return 5 + 0.015 * p["epochs"] * p["max_samples"] / 1000 * p["hidden"] / 250
-    if job.kind in ("bench_calib", "bench_chunk"):      # each bank of filters (ceiling, hybrids): ~0.4 s a record
-        from kkl_fdi.benchmark import ON_REQUEST
-        banks = sum(m in ON_REQUEST for m in (p.get("methods") or []))
-        return 3 + (0.13 + 0.4 * banks) * job.records
+    if job.kind in ("bench_calib", "bench_chunk"):
+        return 3 + bench_record_seconds(p.get("methods")) * job.records
     if job.kind == "long_part":            # records = samples: simulation and detection, ~10 µs each
         return 3 + 1e-5 * job.records
     if job.kind == "limit":
