@@ -370,7 +370,7 @@ def test_mathjax_is_copied_from_the_pip_package_without_npm(tmp_path, monkeypatc
 def test_a_pages_kernel_skips_the_rfc3987_parser(tmp_path):
     """run_job.kernel_startup gives each page's kernel a startup file that keeps rfc3987-syntax out (its
     parser cost every page 2.4 s at the first glue): a kernel started as a page's is, that then imports
-    nbformat as glue does, finds the module blocked, not loaded."""
+    nbformat as glue does, finds the module blocked, not loaded, and no name of the startup file's."""
     code = f"""
 import sys
 from pathlib import Path
@@ -378,16 +378,17 @@ sys.path.insert(0, {str(ROOT / "workflow" / "scripts")!r})
 import run_job, nbformat, papermill as pm
 run_job.kernel_startup(Path({str(tmp_path)!r}))
 nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(
-    "import sys, nbformat; print(repr(sys.modules.get('rfc3987_syntax', 'absent')))")])
+    "print('sys' in dir())\\nimport sys, nbformat\\nprint(repr(sys.modules.get('rfc3987_syntax', 'absent')))")])
 nb.metadata["kernelspec"] = {{"name": "python3", "display_name": "python3", "language": "python"}}
 nbformat.write(nb, {str(tmp_path / "in.ipynb")!r})
 pm.execute_notebook({str(tmp_path / "in.ipynb")!r}, {str(tmp_path / "out.ipynb")!r}, kernel_name="python3",
                     progress_bar=False)
-print(nbformat.read({str(tmp_path / "out.ipynb")!r}, 4).cells[0].outputs[0]["text"].strip())
+out = nbformat.read({str(tmp_path / "out.ipynb")!r}, 4).cells[0].outputs
+print(" ".join("".join(o.get("text", "") for o in out).split()))
 """
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
-    assert p.stdout.strip().splitlines()[-1] == "None"
+    assert p.stdout.strip().splitlines()[-1] == "False None"     # no name left in the page; the module blocked
     assert (tmp_path / "ipython" / "profile_default" / "startup" / "00-kkl-fdi-build.py").is_file()
 
 

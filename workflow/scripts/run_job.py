@@ -26,7 +26,8 @@ from pathlib import Path
 # package builds a parser at import: 2.4 s per process on this machine, for a URI format check nbformat
 # never uses. The runner skips it here, and each notebook's kernel through kernel_startup().
 sys.modules.setdefault("rfc3987_syntax", None)
-NO_RFC3987 = 'import sys\nsys.modules.setdefault("rfc3987_syntax", None)\n'   # the same, in a kernel
+# the same in a kernel, leaving no name in the page's namespace (a page must not find `sys` it never imported)
+NO_RFC3987 = '__import__("sys").modules.setdefault("rfc3987_syntax", None)\n'
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
