@@ -103,6 +103,27 @@ def test_ukf_converges_on_a_fault_free_run():
     assert 0.5 < ratio < 2.0
 
 
+def test_a_records_ukf_does_not_depend_on_the_records_beside_it():
+    """The benchmark runs the UKF on batches of records, a user on one record: both must give the same
+    numbers. Records at odd places in a batch differed from the same record alone (by 0.45-1.3 rad at the
+    end of 8 s, from a 1e-22 difference in S that the filter started from the prior amplified); the
+    ceiling's bank of filters must not depend on it either."""
+    from kkl_fdi.data import lhs
+    from kkl_fdi.simulate import rk4, time_grid
+    from kkl_fdi.ukf import bias_bank, ukf
+    s = kuramoto()
+    t = time_grid(8.0, 1067)
+    x0 = lhs(8, s.box, s.n_x, seed=3)
+    X = rk4(s, x0, t)
+    y = s.h(X) + 0.02 * np.random.default_rng(0).standard_normal(s.h(X).shape)
+    batch = ukf(s, t, y)["x_hat"]
+    for r in range(8):
+        assert np.array_equal(ukf(s, t, y[r:r + 1])["x_hat"][0], batch[r]), f"record {r}"
+    g = bias_bank(s, t[:400], y[:3, :400], x0=x0[:3], x0_sd=0.05)["glr"]
+    alone = [bias_bank(s, t[:400], y[r:r + 1, :400], x0=x0[r:r + 1], x0_sd=0.05)["glr"][0] for r in range(3)]
+    assert np.array_equal(g, np.stack(alone))
+
+
 def test_ukf_rejects_bad_input():
     from kkl_fdi.ukf import ukf
     s = kuramoto()

@@ -89,6 +89,21 @@ def _checked(system, t, y, sigma_w, sigma_v, q_inflation):
     return dts, y
 
 
+def _wsum(w, a):
+    """Σ_s w_s a[:, s] for a (B, S, n): the weighted mean of sigma points."""
+    return (w[:, None] * a).sum(1)
+
+
+def _wouter(w, a, b):
+    """Σ_s w_s a[:, s] b[:, s]ᵀ for a (B, S, n), b (B, S, m): a weighted covariance of sigma points."""
+    return (w[:, None, None] * a[..., :, None] * b[..., None, :]).sum(1)
+
+
+def _mv(a, v):
+    """The batched product a v of (B, n, k) and (B, k)."""
+    return (a * v[:, None, :]).sum(-1)
+
+
 def _filter(predict, measure, x, P, Y, dts, Q, R, jitter: float, keep: bool = True,
             loglik: bool = False) -> dict:
     """The additive-noise UKF over a batch (the scaled sigma points of the module docstring).
@@ -98,6 +113,14 @@ def _filter(predict, measure, x, P, Y, dts, Q, R, jitter: float, keep: bool = Tr
     ``Q`` (n, n) or (B, n, n), ``R`` (n_y, n_y). Returns numpy ``x_hat``, ``innovation``, ``S_diag``
     (those three only when ``keep``) and, when ``loglik``, ``loglik`` (B, T): the Gaussian log-likelihood
     of each innovation, −½(νᵀS⁻¹ν + ln det S + n_y ln 2π), 0 at k = 0.
+
+    A record's result does not depend on the records beside it, nor on its place in the batch. The update's
+    sums over sigma points and its gain product are elementwise sums (:func:`_wsum`, :func:`_wouter`,
+    :func:`_mv`): as batched matrix products (einsum), the innovation covariance S of a record at an odd
+    place in the batch came out 1e-22 different from the same record alone, and a filter started from the
+    prior that loses lock turned that into 0.5–1.3 rad within 8 s. The prediction's einsum and K S Kᵀ
+    were found position-invariant here and stay (as elementwise sums they cost a bank about 10 % more);
+    tests/test_benchmark.py checks the whole filter.
     """
     dd = dict(dtype=Y.dtype, device=Y.device)
     B, T, n_y = Y.shape
@@ -119,14 +142,14 @@ def _filter(predict, measure, x, P, Y, dts, Q, R, jitter: float, keep: bool = Tr
 
     def update(xp, Pp, yk, Xs):
         Ys = measure(Xs)                                     # (B, n_sig, n_y)
-        ym = torch.einsum("s,bsi->bi", wm, Ys)
+        ym = _wsum(wm, Ys)
         dY = Ys - ym[:, None]
         dX = Xs - xp[:, None]
-        S = torch.einsum("s,bsi,bsj->bij", wc, dY, dY) + R
-        Pxy = torch.einsum("s,bsi,bsj->bij", wc, dX, dY)
+        S = _wouter(wc, dY, dY) + R
+        Pxy = _wouter(wc, dX, dY)
         K = torch.linalg.solve(S, Pxy.transpose(1, 2)).transpose(1, 2)   # Pxy S^{-1} (S symmetric)
         nu = yk - ym
-        xn = xp + torch.einsum("bij,bj->bi", K, nu)
+        xn = xp + _mv(K, nu)
         Pn = Pp - K @ S @ K.transpose(1, 2)
         return xn, 0.5 * (Pn + Pn.transpose(1, 2)), nu, S
 
