@@ -267,3 +267,28 @@ def test_a_terminal_sees_a_progress_bar_and_a_pipe_does_not(record, tmp_path):
     assert p.returncode == 0 and b"in.csv" in seen and b"%" in seen
     p = subprocess.run(cmd, capture_output=True, timeout=120)
     assert p.returncode == 0 and p.stderr == b""
+
+
+def _reference_field(x: float) -> str:
+    """One float as format_rows writes it, in plain Python: |x| rounded to 10⁻⁹ (as numpy rounds |x|·10⁹),
+    the integer part, the point and the decimals up to the last non-zero one, a sign when not zero."""
+    q = int(np.rint(abs(x) * 10 ** R.DECIMALS))
+    ip, fp = divmod(q, 10 ** R.DECIMALS)
+    dec = str(fp).rjust(R.DECIMALS, "0").rstrip("0")
+    return ("-" if x < 0 and q else "") + str(ip) + ("." + dec if dec else "")
+
+
+def test_format_rows_writes_every_field_as_a_plain_python_formatter_does():
+    rng = np.random.default_rng(3)
+    for n, a, b in ((1, 1, 0), (7, 3, 0), (400, 11, 16), (50, 2, 1)):
+        f = rng.normal(size=(n, a)) * 10.0 ** rng.integers(-11, 9, (n, a))
+        special = [0.0, -0.0, 1.5, -2.0, 4e-10, -6e-10, 0.9999999996, -0.99999999951, 100.0, 1.000000001,
+                   999999999.4, 1e9, -123.45]   # all below 10¹⁰: no block falls back to %.9g
+        f.flat[:min(f.size, len(special))] = special[:f.size]
+        g = rng.random((n, b)) < 0.4
+        lines = R.format_rows(f, g).decode().split("\n")
+        assert lines[-1] == "" and len(lines) == n + 1
+        for i in range(n):
+            want = [_reference_field(x) for x in f[i]] + [str(int(v)) for v in g[i]]
+            assert lines[i].split(",") == want, (i, lines[i])
+

@@ -299,7 +299,11 @@ def _parquet_blocks(path: Path, n_y: int, size: int, progress=None):
         raise RecordError(f"INPUT: {path} is not a readable Parquet file: {e}") from None
     check_header(str(path), list(f.schema_arrow.names), n_y)
     row = 0
-    for batch in f.iter_batches(batch_size=size, columns=_columns(n_y)):
+    # one iterator per row group: a single iterator over the file keeps what it decoded (pyarrow 26 grew by
+    # about 1 MB per block of 20 000 rows, 0.5 GB over a day's record), one per group lets it go
+    batches = (b for g in range(f.num_row_groups)
+               for b in f.iter_batches(batch_size=size, row_groups=[g], columns=_columns(n_y)))
+    for batch in batches:
         a = np.column_stack([batch.column(i).to_numpy(zero_copy_only=False).astype(np.float64)
                              for i in range(n_y + 1)])
         base = row
@@ -368,19 +372,18 @@ def _slow_block(path, chunk, n_y, line0):
 
 
 # ---------------------------------------------------------------------------------------------- writing
-_PAIRS = np.array([[48 + i // 10, 48 + i % 10] for i in range(100)], np.uint8)
+def _pair_table(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """uint16 words whose two bytes, in memory order, are ``first`` and ``second`` (one word per entry)."""
+    return np.stack([first, second], axis=-1).astype(np.uint8).copy().view(np.uint16)[..., 0]
 
 
-def _digits(v: np.ndarray, width: int) -> np.ndarray:
-    """ASCII digits (n, width) of non-negative integers ``v`` (n,), zero-padded on the left (two digits
-    per division, through a table of the pairs 00–99)."""
-    n_pairs = (width + 1) // 2
-    p = 100 ** np.arange(n_pairs - 1, -1, -1, dtype=np.int64)
-    out = _PAIRS[v[:, None] // p % 100].reshape(v.size, 2 * n_pairs)
-    return out[:, 2 * n_pairs - width:]
+_PAIRS = _pair_table(48 + np.arange(100) // 10, 48 + np.arange(100) % 10)   # "00" … "99"
+_DOT = _pair_table(np.full(10, 46), 48 + np.arange(10))                       # ".0" … ".9"
+_COMMA = int(_pair_table(np.array([44]), np.array([0]))[0])                   # "," and a byte never kept
+_TRAILING = np.array([2 if i == 0 else 1 if i % 10 == 0 else 0 for i in range(100)], np.int8)  # zeros ending i
 
-
-#: Floats written by :func:`format_rows` carry this many decimals (trailing zeros dropped).
+#: Floats written by :func:`format_rows` carry this many decimals (trailing zeros dropped); its layout
+#: (the point with the first decimal, then four pairs) is made for 9.
 DECIMALS = 9
 _INT_WIDTH = 10          # |x| < 10¹⁰ in fixed point, else the block goes through "%.9g"
 
@@ -388,7 +391,13 @@ _INT_WIDTH = 10          # |x| < 10¹⁰ in fixed point, else the block goes thr
 def format_rows(floats: np.ndarray, flags: np.ndarray) -> bytes:
     """CSV lines for rows of float columns (n, a) followed by 0/1 columns (n, b), formatted in numpy
     (vectorised): each float in fixed point with :data:`DECIMALS` decimals, trailing zeros dropped; a block
-    with a non-finite float or one of 10¹⁰ or more falls back to ``%.9g`` for all its rows (numpy.savetxt)."""
+    with a non-finite float or one of 10¹⁰ or more falls back to ``%.9g`` for all its rows (numpy.savetxt).
+
+    Every float gets a field of the same even width, written two characters at a time as uint16 words
+    (``_PAIRS``, ``_DOT``): two spare bytes (the sign goes just before the first digit), the integer part
+    zero-padded to an even width, the point and the first decimal, four pairs of decimals, the comma and
+    a spare byte. A mask then keeps, per field, the sign, the digits from the first significant one, and
+    the decimals up to the last non-zero (no point when there is none), and the comma."""
     floats = np.asarray(floats, dtype=np.float64)
     flags = np.asarray(flags)
     n, a = floats.shape
@@ -400,39 +409,54 @@ def format_rows(floats: np.ndarray, flags: np.ndarray) -> bytes:
         buf = io.StringIO()
         np.savetxt(buf, np.column_stack([floats, flags]), delimiter=",", fmt=["%.9g"] * a + ["%d"] * b)
         return buf.getvalue().encode()
-    ms, keeps = [], []
-    p_dec = 10 ** np.arange(1, DECIMALS + 1, dtype=np.int64)
-    for c in range(a):
-        x = floats[:, c]
-        q = np.rint(np.abs(x) * scale).astype(np.int64)
-        ip, fp = np.divmod(q, scale)
-        wi = max(len(str(int(ip.max()))), 1)           # this column's widest integer part
-        w = 1 + wi + 1 + DECIMALS + 1                  # sign, integer part, point, decimals, separator
-        m = np.empty((n, w), np.uint8)
-        m[:, 1:1 + wi] = _digits(ip, wi)
-        m[:, 1 + wi] = ord(".")
-        m[:, 2 + wi:2 + wi + DECIMALS] = _digits(fp, DECIMALS)
-        m[:, -1] = ord(",")
-        p_int = 10 ** np.arange(wi - 1, -1, -1, dtype=np.int64)
-        n_int = np.maximum((ip[:, None] >= p_int).sum(axis=1), 1)      # digits of the integer part
-        n_dec = DECIMALS - (fp[:, None] % p_dec == 0).sum(axis=1)      # decimals up to the last non-zero
-        neg = (x < 0) & (q > 0)
-        start = 1 + wi - n_int - neg                                   # the sign's column, or the first digit's
-        rows = np.flatnonzero(neg)
-        m[rows, start[rows]] = ord("-")
-        end = np.where(n_dec > 0, 2 + wi + n_dec, 1 + wi)             # one past the last character kept
-        cols = np.arange(w)
-        keep = (cols >= start[:, None]) & (cols < end[:, None])
-        keep[:, -1] = True
-        ms.append(m)
-        keeps.append(keep)
-    f = np.zeros((n, 2 * b), np.uint8)
-    f[:, 0::2] = (np.asarray(flags, np.int64) != 0).astype(np.uint8) + 48
-    f[:, 1::2] = ord(",")
+    q = np.rint(np.abs(floats) * scale).astype(np.int64)
+    ip, fp = q // scale, q % scale                  # below 10¹⁰ and 10⁹
+    wi = max(len(str(int(ip.max()))), 1)
+    wi += wi % 2                                    # the integer part's width, even: written in pairs
+    w = wi + 14                                     # bytes per field (even, so the words are aligned)
+    m = np.empty((n, a * w // 2 + b), np.uint16)    # the row's words: a fields, then b words "0," or "1,"
+    f = m[:, :a * w // 2].reshape(n, a, w // 2)
+    f[:, :, 0] = 0
+    v = ip
+    for k in range(wi // 2, 0, -1):
+        f[:, :, k] = _PAIRS[v % 100]
+        v = v // 100
+    v = fp.astype(np.int32)
+    tz = np.zeros((n, a), np.int8)                  # trailing zeros of the decimals
+    zeros_so_far = np.ones((n, a), bool)
+    for k in range(wi // 2 + 5, wi // 2 + 1, -1):   # decimals 8–9, 6–7, 4–5, 2–3
+        pair = v % 100
+        f[:, :, k] = _PAIRS[pair]
+        tz += zeros_so_far * _TRAILING[pair]
+        zeros_so_far &= pair == 0
+        v = v // 100
+    f[:, :, wi // 2 + 1] = _DOT[v]                  # the point and decimal 1
+    tz += zeros_so_far * (v == 0)
+    f[:, :, wi // 2 + 6] = _COMMA
+    n_int = np.ones((n, a), np.int8)                # digits of the integer part
+    for k in range(1, wi):
+        n_int += ip >= 10 ** k
+    neg = (floats < 0) & (q > 0)
+    start = (2 + wi - n_int - neg).astype(np.uint8)
+    n_dec = DECIMALS - tz
+    end = np.where(n_dec > 0, 3 + wi + n_dec, 2 + wi).astype(np.uint8)
+    by = f.view(np.uint8)                           # (n, a, w)
+    r_, c_ = np.nonzero(neg)
+    by[r_, c_, start[r_, c_]] = 45
+    cols = np.arange(w, dtype=np.uint8)
+    keep = np.empty((n, a * w + 2 * b), bool)
+    k3 = keep[:, :a * w].reshape(n, a, w)
+    np.greater_equal(cols, start[:, :, None], out=k3)
+    k3 &= cols < end[:, :, None]
+    k3[:, :, 12 + wi] = True
     if b:
-        f[:, -1] = ord("\n")
-    else:
-        ms[-1][:, -1] = ord("\n")
-    m = np.concatenate(ms + [f], axis=1)
-    k = np.concatenate(keeps + [np.ones_like(f, bool)], axis=1)
-    return m[k].tobytes()
+        fb = m[:, a * w // 2:].view(np.uint8)       # "0," or "1," per flag, the last comma a newline
+        fb[:, 0::2] = (flags != 0).astype(np.uint8) + 48
+        fb[:, 1::2] = 44
+        fb[:, -1] = 10
+        keep[:, a * w:] = True
+    else:                                           # the last field's comma gives way to the newline
+        by[:, -1, 13 + wi] = 10
+        k3[:, -1, 12 + wi] = False
+        k3[:, -1, 13 + wi] = True
+    return m.view(np.uint8)[keep].tobytes()
