@@ -292,3 +292,56 @@ def test_format_rows_writes_every_field_as_a_plain_python_formatter_does():
             want = [_reference_field(x) for x in f[i]] + [str(int(v)) for v in g[i]]
             assert lines[i].split(",") == want, (i, lines[i])
 
+
+def test_detect_writes_parquet_with_the_csvs_table_and_decisions(record, tmp_path, capsys):
+    path, t, y = record
+    pytest.importorskip("pyarrow")
+    import pandas as pd
+    src = _write(tmp_path / "clean.csv", t, y)
+    code, summ_csv, _, o_csv = _detect(path, src, tmp_path, capsys, "--block", "500")
+    out = tmp_path / "out.parquet"
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--block", "500"]) == 0
+    summ_pq = json.loads(capsys.readouterr().out)
+    assert summ_pq == summ_csv and summ_csv["detected_at"] is not None
+    a, b = pd.read_parquet(out), pd.read_csv(o_csv)
+    assert list(a.columns) == list(b.columns) and len(a) == len(b) == t.size
+    assert [str(x) for x in a.dtypes] == ["float64"] * 11 + ["bool"] * 16
+    np.testing.assert_allclose(a.iloc[:, :11], b.iloc[:, :11], rtol=0, atol=0.51 * 10.0 ** -R.DECIMALS)
+    assert np.array_equal(a.iloc[:, 11:].to_numpy(int), b.iloc[:, 11:].to_numpy())
+
+
+def test_detect_refuses_parquet_output_without_pyarrow_before_any_compute(record, tmp_path, capsys, monkeypatch):
+    import builtins
+    path, t, y = record
+    src = _write(tmp_path / "clean.csv", t, y)
+    real_import = builtins.__import__
+
+    def no_pyarrow(name, *args, **kw):
+        if name.startswith("pyarrow"):
+            raise ImportError(name)
+        return real_import(name, *args, **kw)
+    import kkl_fdi.fdi as F
+    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    monkeypatch.setattr(F.Detector, "process", lambda *a, **k: pytest.fail("detected before refusing"))
+    out = tmp_path / "out.parquet"
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "-o/--output" in err and "pyarrow" in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_a_block_that_fails_to_be_written_leaves_no_output(record, tmp_path, capsys, monkeypatch):
+    path, t, y = record
+    src = _write(tmp_path / "clean.csv", t, y)
+    calls = []
+
+    def failing(floats, flags, real=R.format_rows):
+        calls.append(floats.shape[0])
+        if len(calls) == 3:
+            raise OSError("No space left on device")
+        return real(floats, flags)
+    monkeypatch.setattr(R, "format_rows", failing)
+    out = tmp_path / "out.csv"
+    assert main(["detect", str(src), "-o", str(out), "--model", str(path), "--block", "200"]) == 2
+    err = capsys.readouterr().err
+    assert f"writing {out} failed" in err and "No space left" in err and err.count("\n") == 1
+    assert len(calls) >= 3 and not out.exists() and not list(tmp_path.glob(".out.csv.*"))

@@ -238,17 +238,16 @@ def cmd_detect(a) -> int:
     if str(a.input) == "-":
         return _detect_stream(a, obs, det)
     p = _input_file(a)
+    parquet = _parquet_output(a.output)
     n = obs.system.n_y
     header = (["t"] + [f"r{i}" for i in range(1, n + 1)] + [f"dr{i}" for i in range(1, n + 1)] + ["detected"]
               + [f"isolated{i}" for i in range(1, n + 1)] + [f"missing{i}" for i in range(1, n + 1)]
               + [f"invalid{i}" for i in range(1, n + 1)])
     from .artifacts import atomic_open
-    from .records import format_rows
     state = det.state()
     grid, unwrap = _reading(a, obs, str(p))
     tmap = {}
-    with atomic_open(a.output, "wb", guard=False) as w:
-        w.write((",".join(header) + "\n").encode())
+    with atomic_open(a.output, "wb", guard=False) as fh, _RowWriter(fh, a.output, header, 1 + 2 * n, parquet) as w:
         parts = _records(p, obs, grid, unwrap, a.block)
         first = next(parts, None)
         if first is None or first[0].size < 2:
@@ -260,13 +259,83 @@ def cmd_detect(a) -> int:
             except ValueError as e:
                 raise CLIError(f"INPUT: {p}: {e}") from None
             _learn(tmap, state.summary(), tn, t)
-            w.write(format_rows(np.column_stack([t, res.r, res.dr]),
-                                np.column_stack([res.detected, res.isolated, res.missing, res.invalid])))
+            w.write(np.column_stack([t, res.r, res.dr]),
+                    np.column_stack([res.detected, res.isolated, res.missing, res.invalid]))
     summ = _stamped(state.summary(), tmap, grid, unwrap)
     print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
     _warn_unwrap(summ)
     return 0
+
+
+class _RowWriter:
+    """Writes the output table block by block, in one thread beside the detector and in order, so that the
+    next block is decided while this one is written (numpy, pyarrow and the file release the GIL): a CSV
+    (:func:`kkl_fdi.records.format_rows`), or Parquet when the output's name ends in ``.parquet`` or
+    ``.pq`` (floats as float64, 0/1 columns as booleans, a row group per block). Leaving the ``with`` block
+    waits for every block; the first error of the thread is raised there (an OSError as one line naming the
+    output), so that :func:`kkl_fdi.artifacts.atomic_open` keeps no half-written file."""
+
+    def __init__(self, fh, path, columns: list, n_float: int, parquet: bool):
+        from concurrent.futures import ThreadPoolExecutor
+        self.fh, self.path, self.columns, self.n_float, self.pq = fh, path, columns, n_float, None
+        if parquet:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+            schema = pa.schema([(c, pa.float64() if k < n_float else pa.bool_()) for k, c in enumerate(columns)])
+            self.pq = pq.ParquetWriter(fh, schema)
+        else:
+            fh.write((",".join(columns) + "\n").encode())
+        self.pool, self.pending = ThreadPoolExecutor(max_workers=1), []
+
+    def _write(self, floats, flags):
+        try:
+            self._write_block(floats, flags)
+        except OSError as e:                    # a full disk, a lost mount: the output named, one line
+            raise CLIError(f"-o/--output: writing {self.path} failed: {e}; nothing was saved") from None
+
+    def _write_block(self, floats, flags):
+        if self.pq is None:
+            from .records import format_rows
+            self.fh.write(format_rows(floats, flags))
+            return
+        import pyarrow as pa
+        cols = [pa.array(floats[:, k]) for k in range(floats.shape[1])]
+        cols += [pa.array(np.asarray(flags[:, k]) != 0) for k in range(flags.shape[1])]
+        self.pq.write_table(pa.Table.from_arrays(cols, names=self.columns))
+
+    def write(self, floats, flags) -> None:
+        """Queue one block; at most two wait, so that a slow disk holds the detector back, not the memory."""
+        while self.pending and (self.pending[0].done() or len(self.pending) >= 2):
+            self.pending.pop(0).result()        # a failed block's error is raised here
+        self.pending.append(self.pool.submit(self._write, floats, flags))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if kind is not None:
+            for f in self.pending:
+                f.cancel()
+        self.pool.shutdown(wait=True)
+        if kind is None:
+            for f in self.pending:
+                f.result()
+        if self.pq is not None:
+            self.pq.close()                     # the footer; a file left by an error is removed anyway
+        return False
+
+
+def _parquet_output(path) -> bool:
+    """Whether ``-o`` names a Parquet file (by its suffix); refuses it, before any compute, without pyarrow."""
+    if Path(path).suffix.lower() not in (".parquet", ".pq"):
+        return False
+    try:
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        raise CLIError(f"-o/--output: {path} is a Parquet file; writing Parquet needs pyarrow "
+                       "(pip install pyarrow, or name a .csv)") from None
+    return True
 
 
 def _input_file(a) -> Path:
@@ -288,6 +357,7 @@ def _detect_hybrid(a, obs, det) -> int:
         raise CLIError("--method: hybrid-glr decides a whole record (its filter bank runs over the file); a live "
                        "stream ('-') needs paper or cusum-r")
     p = _input_file(a)
+    parquet = _parquet_output(a.output)
     n = obs.system.n_y
     grid, unwrap = _reading(a, obs, str(p))
     parts = list(_records(p, obs, grid, unwrap, max(a.block, 2)))
@@ -301,14 +371,11 @@ def _detect_hybrid(a, obs, det) -> int:
     header = (["t"] + [f"g{i}" for i in range(1, n + 1)] + ["detected"] + [f"isolated{i}" for i in range(1, n + 1)]
               + ["restart"] + [f"invalid{i}" for i in range(1, n + 1)])
     from .artifacts import atomic_open
-    from .records import format_rows
-    with atomic_open(a.output, "wb", guard=False) as w:
-        w.write((",".join(header) + "\n").encode())
+    with atomic_open(a.output, "wb", guard=False) as fh, _RowWriter(fh, a.output, header, 1 + n, parquet) as w:
         for k in range(0, t.size, max(a.block, 2)):
             sl = slice(k, k + max(a.block, 2))
-            w.write(format_rows(np.column_stack([t[sl], res.glr[sl]]),
-                                np.column_stack([res.detected[sl], res.isolated[sl], res.restart[sl],
-                                                 res.invalid[sl]])))
+            w.write(np.column_stack([t[sl], res.glr[sl]]),
+                    np.column_stack([res.detected[sl], res.isolated[sl], res.restart[sl], res.invalid[sl]]))
     tmap = {}
     summ = res.summary()
     _learn(tmap, summ, tn, t)
@@ -502,7 +569,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("detect", help="residuals and FDI decisions for a CSV of measurements")
     d.add_argument("input", help="a CSV file, or - for a live stream on standard input")
-    d.add_argument("-o", "--output", type=Path, help="the per-sample CSV (files only)")
+    d.add_argument("-o", "--output", type=Path, help="the per-sample table (files only): CSV, or Parquet when "
+                   "it ends in .parquet or .pq (needs pyarrow)")
     d.add_argument("--block", type=int, default=20000, help="samples decided at once (memory; any size "
                    "gives the same decisions)")
     d.add_argument("--model", help="observer folder (default: the observer the book build trained)")
