@@ -4,12 +4,16 @@ of ``--minutes`` at the model's sample spacing (five phases, σ = 0.02 noise, wr
 * the reader: the line-by-line ``csv`` reader that ``detect`` used before :mod:`kkl_fdi.records`
   (taken from the git revision ``--before``, default ``0542cff``) against today's block reader (pandas'
   C parser, the time grid and the unwrapping included): samples per second and their ratio;
-* the writer: ``numpy.savetxt`` with ``%.9g`` (before) against :func:`kkl_fdi.records.format_rows`,
-  on the 27 columns of ``detect``'s output;
-* ``kkl-fdi detect`` end to end, parsing, detection and writing included (a subprocess): samples per
-  second and its peak resident memory.
+* the writer: ``numpy.savetxt`` with ``%.9g``, and :func:`kkl_fdi.records.format_rows` as it was at
+  ``--before-detect`` (default ``526e899``: one column at a time, a (rows, 9) integer division per
+  column), against today's (two characters per uint16 word, every column at once), on the 27 columns of
+  ``detect``'s output; the two ``format_rows`` must write the same bytes;
+* ``kkl-fdi detect`` end to end, parsing, detection and writing included (a subprocess, the package of
+  ``--before-detect`` from ``git archive`` against today's; today's writes in a thread beside the
+  detector): samples per second, their ratio, and each one's peak resident memory; and today's on the
+  same record as Parquet, in and out (when pyarrow is installed).
 
-    python perf/reader.py [--minutes 60] [--model DIR] [--before REV]
+    python perf/reader.py [--minutes 60] [--model DIR] [--before REV] [--before-detect REV]
 
 Goal (issue "builds anywhere … real CSVs at C speed"): ≥ 2·10⁵ samples/s end to end on a 24-h file, in
 ≤ 1 GB (``--minutes 1440`` measures that; it writes a file of about 1 GB first).
@@ -17,7 +21,6 @@ Goal (issue "builds anywhere … real CSVs at C speed"): ≥ 2·10⁵ samples/s 
 import argparse
 import io
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -32,14 +35,42 @@ sys.path.insert(0, str(ROOT / "perf"))
 from detector import synthetic  # noqa: E402
 
 
-def old_reader(rev: str):
-    """The line reader of ``kkl_fdi.cli`` at ``rev`` (LineReader, _blocks), as a module."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:src/kkl_fdi/cli.py"], check=True,
+def old_module(rev: str, path: str, name: str):
+    """The file ``path`` of the package at the git revision ``rev``, as a module called ``name``."""
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{path}"], check=True,
                          capture_output=True, text=True).stdout
-    mod = types.ModuleType("cli_before")
-    mod.__dict__["__name__"] = "cli_before"
-    exec(compile(src.replace("from .", "from kkl_fdi."), "cli_before", "exec"), mod.__dict__)
+    mod = types.ModuleType(name)
+    mod.__dict__["__name__"] = name
+    exec(compile(src.replace("from .", "from kkl_fdi."), name, "exec"), mod.__dict__)
     return mod
+
+
+def old_package(rev: str, into: Path) -> Path:
+    """``src/`` of the git revision ``rev``, unpacked under ``into`` (for a subprocess's PYTHONPATH)."""
+    tar = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "src/kkl_fdi"], check=True,
+                         capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=tar, check=True)
+    return into / "src"
+
+
+#: Runs a command and prints its seconds and peak resident memory (kB). A child's ru_maxrss starts at its
+#: parent's resident size when it forks, so the command is started from this small process, not from the
+#: benchmark, which holds the record and would inflate the figure.
+_MEASURE = ("import resource, subprocess, sys, time\n"
+            "t0 = time.perf_counter()\n"
+            "rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode\n"
+            "print(rc, time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n")
+
+
+def detect_run(cmd, env=None):
+    """Seconds and peak resident memory (MB) of one ``kkl-fdi detect`` subprocess (:data:`_MEASURE`)."""
+    import os
+    p = subprocess.run([sys.executable, "-c", _MEASURE, *cmd], env=dict(os.environ, **(env or {})),
+                       capture_output=True, text=True, check=True)
+    rc, el, kb = p.stdout.split()
+    if rc != "0":
+        raise RuntimeError(f"{' '.join(cmd)} failed: {p.stderr}")
+    return float(el), int(kb) / 1024.0
 
 
 def main():
@@ -47,6 +78,8 @@ def main():
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--model", default=None, help="observer folder (default: the book's default observer)")
     ap.add_argument("--before", default="0542cff", help="the git revision whose line reader is compared")
+    ap.add_argument("--before-detect", default="526e899",
+                    help="the git revision whose writer and whole detect are compared")
     a = ap.parse_args()
     from kkl_fdi import records as R
     from kkl_fdi.fdi import Detector
@@ -66,7 +99,7 @@ def main():
                 fh.write(R.format_rows(np.column_stack([tt, yy]), np.zeros((tt.size, 0))).decode())
         out["file_mb"] = src.stat().st_size / 2**20
 
-        old = old_reader(a.before)
+        old = old_module(a.before, "src/kkl_fdi/cli.py", "cli_before")
         import pandas  # noqa: F401  (imported before the clocks start, as in a running detect)
 
         import kkl_fdi.observer  # noqa: F401
@@ -98,23 +131,49 @@ def main():
         t0 = time.perf_counter()
         np.savetxt(io.StringIO(), np.column_stack([floats, flags]), delimiter=",",
                    fmt=["%.9g"] * floats.shape[1] + ["%d"] * flags.shape[1])
+        w_savetxt = time.perf_counter() - t0
+        old_rows = old_module(a.before_detect, "src/kkl_fdi/records.py", "records_before").format_rows
+        t0 = time.perf_counter()
+        before_bytes = old_rows(floats, flags)
         w_old = time.perf_counter() - t0
         t0 = time.perf_counter()
-        R.format_rows(floats, flags)
+        now_bytes = R.format_rows(floats, flags)
         w_new = time.perf_counter() - t0
-        out.update({"write_before_rows_per_s": k / w_old, "write_rows_per_s": k / w_new, "write_ratio": w_old / w_new})
-        print(f"writer on {k} rows of {floats.shape[1] + flags.shape[1]} columns: before {k / w_old:.3g} rows/s, "
-              f"now {k / w_new:.3g} rows/s ({w_old / w_new:.1f}x)", flush=True)
+        assert now_bytes == before_bytes, "format_rows writes other bytes than at --before-detect"
+        out.update({"write_savetxt_rows_per_s": k / w_savetxt, "write_before_rows_per_s": k / w_old,
+                    "write_rows_per_s": k / w_new, "write_ratio": w_old / w_new})
+        print(f"writer on {k} rows of {floats.shape[1] + flags.shape[1]} columns: savetxt {k / w_savetxt:.3g} rows/s, "
+              f"format_rows at {a.before_detect} {k / w_old:.3g} rows/s, now {k / w_new:.3g} rows/s "
+              f"({w_old / w_new:.1f}x), the same bytes", flush=True)
 
-        cmd = [sys.executable, "-m", "kkl_fdi.cli", "detect", str(src), "-o", str(Path(d) / "out.csv"), "--model",
-               str(model)]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        el = time.perf_counter() - t0
-        rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-    out.update({"detect_s": el, "detect_samples_per_s": m / el, "detect_rss_peak_mb": rss})
-    print(f"kkl-fdi detect end to end ({det.method}): {el:.1f} s, {m / el:.3g} samples/s (goal >= 2e5 on 24 h); "
-          f"peak resident memory {rss:.0f} MB (goal <= 1024 MB)", flush=True)
+        def cmd(src_file, out_name):
+            return [sys.executable, "-m", "kkl_fdi.cli", "detect", str(src_file), "-o", str(Path(d) / out_name),
+                    "--model", str(model)]
+        before_src = old_package(a.before_detect, Path(d))
+        el_old, rss_old = detect_run(cmd(src, "before.csv"), {"PYTHONPATH": str(before_src)})
+        el, rss = detect_run(cmd(src, "now.csv"))
+        same = (Path(d) / "before.csv").read_bytes() == (Path(d) / "now.csv").read_bytes()
+        out.update({"detect_before_s": el_old, "detect_before_samples_per_s": m / el_old,
+                    "detect_before_rss_peak_mb": rss_old, "detect_s": el, "detect_samples_per_s": m / el,
+                    "detect_rss_peak_mb": rss, "detect_ratio": el_old / el, "detect_same_output": same})
+        print(f"kkl-fdi detect end to end ({det.method}), CSV in and out: at {a.before_detect} {el_old:.1f} s, "
+              f"{m / el_old:.3g} samples/s, {rss_old:.0f} MB; now {el:.1f} s, {m / el:.3g} samples/s, {rss:.0f} MB "
+              f"({el_old / el:.2f}x; the same output file: {same}). Goal >= 2e5 samples/s on 24 h, <= 1024 MB",
+              flush=True)
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            print("Parquet: pyarrow is not installed, not measured", flush=True)
+        else:
+            import pandas as pd
+            src_pq = Path(d) / "in.parquet"
+            pq.write_table(pa.Table.from_pandas(pd.read_csv(src), preserve_index=False), src_pq)
+            el_pq, rss_pq = detect_run(cmd(src_pq, "now.parquet"))
+            out.update({"detect_parquet_s": el_pq, "detect_parquet_samples_per_s": m / el_pq,
+                        "detect_parquet_rss_peak_mb": rss_pq})
+            print(f"kkl-fdi detect end to end, Parquet in and out: {el_pq:.1f} s, {m / el_pq:.3g} samples/s, "
+                  f"{rss_pq:.0f} MB", flush=True)
     print(json.dumps(out))
 
 
