@@ -35,6 +35,19 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+
+#: One statement that keeps rfc3987-syntax from loading in a process. jsonschema (through nbformat, which
+#: papermill and a page's first ``glue`` import) imports that package when it is installed, and it builds a
+#: parser at import, 2.4 s per process on this machine, for a URI format check nbformat never uses. The
+#: runner and the render run it (:func:`skip_rfc3987`), and so do each page's kernel (its IPython startup
+#: file, ``run_job.kernel_startup``) and the render's jupyter-book process (``render.JB_MAIN``). It leaves
+#: no name behind, so a page never finds a ``sys`` it did not import.
+NO_RFC3987 = '__import__("sys").modules.setdefault("rfc3987_syntax", None)\n'
+
+
+def skip_rfc3987() -> None:
+    """Run :data:`NO_RFC3987` in this process (before anything imports nbformat)."""
+    exec(NO_RFC3987)
 NB_DIR = ROOT / "notebooks"
 PKG = ROOT / "src" / "kkl_fdi"
 BUILD = "_build"

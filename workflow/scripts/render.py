@@ -20,15 +20,12 @@ import sys
 import time
 from pathlib import Path
 
-# jsonschema (through nbformat) imports rfc3987-syntax when it is installed, and that package builds a
-# parser at import (2.4 s here) for a URI format check nbformat never uses: skipped here and in the
-# jupyter-book process below (JB_MAIN), as workflow/scripts/run_job.py does for the pages.
-sys.modules.setdefault("rfc3987_syntax", None)
-from myst_nb.ext.glue import GLUE_PREFIX  # noqa: E402  the key prefix of a glued value that is not displayed
-
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 import jobs as J  # noqa: E402
+
+J.skip_rfc3987()     # here, and in the jupyter-book process below (JB_MAIN)
+from myst_nb.ext.glue import GLUE_PREFIX  # noqa: E402  the key prefix of a glued value that is not displayed
 
 ROOT = J.ROOT
 BUILD = ROOT / J.BUILD
@@ -245,9 +242,10 @@ def stage(fresh: bool = False) -> Path:
     return st
 
 
-#: The ``jupyter-book`` command, run by this interpreter without rfc3987-syntax (see the top of the file).
-JB_MAIN = ('import sys; sys.modules.setdefault("rfc3987_syntax", None); sys.argv[0] = "jupyter-book"; '
-           'from jupyter_book.cli.main import main; sys.exit(main())')
+#: The ``jupyter-book`` command, run by this interpreter without rfc3987-syntax (``jobs.NO_RFC3987``).
+JB_MAIN = J.NO_RFC3987 + ('import sys; sys.argv[0] = "jupyter-book"; '
+                          'from jupyter_book.cli.main import main; sys.exit(main())')
+
 
 
 def render(st: Path) -> None:

@@ -22,16 +22,11 @@ import time
 import traceback
 from pathlib import Path
 
-# jsonschema (through nbformat, through papermill) imports rfc3987-syntax when it is installed, and that
-# package builds a parser at import: 2.4 s per process on this machine, for a URI format check nbformat
-# never uses. The runner skips it here, and each notebook's kernel through kernel_startup().
-sys.modules.setdefault("rfc3987_syntax", None)
-# the same in a kernel, leaving no name in the page's namespace (a page must not find `sys` it never imported)
-NO_RFC3987 = '__import__("sys").modules.setdefault("rfc3987_syntax", None)\n'
-
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 import jobs as J  # noqa: E402  (workflow/jobs.py)
+
+J.skip_rfc3987()     # here, and in each notebook's kernel through kernel_startup()
 
 ROOT = J.ROOT
 
@@ -83,13 +78,13 @@ def run_notebook(job: J.Job, log) -> None:
 
 def kernel_startup(scratch: Path) -> Path:
     """An IPython folder of the job's own (``$IPYTHONDIR``, which the kernel inherits) whose startup file
-    keeps rfc3987-syntax out of the kernel (:data:`NO_RFC3987`): the kernel's first ``glue`` imports
+    keeps rfc3987-syntax out of the kernel (``jobs.NO_RFC3987``): the kernel's first ``glue`` imports
     nbformat, and the parser that package builds at import cost each page 2.4 s. A folder per job, so two
     jobs side by side never share IPython's history database; the user's own ~/.ipython is not read."""
     d = scratch / "ipython"
     startup = d / "profile_default" / "startup"
     startup.mkdir(parents=True, exist_ok=True)
-    (startup / "00-kkl-fdi-build.py").write_text(NO_RFC3987)
+    (startup / "00-kkl-fdi-build.py").write_text(J.NO_RFC3987)
     os.environ["IPYTHONDIR"] = str(d)
     return d
 
