@@ -398,3 +398,14 @@ def test_the_cli_page_quick_start_is_what_the_commands_print(tmp_path, capsys, m
             assert abs(got[key] - value) < 0.05, key
         else:
             assert got[key] == value, key
+
+
+def test_cli_refuses_an_output_it_cannot_write_before_any_compute(model, tmp_path, capsys, monkeypatch):
+    import kkl_fdi.fdi as F
+    path, _ = model
+    src = write_csv(tmp_path / "in.csv", "t,y1,y2,y3,y4,y5\n0,1,2,3,4,5\n0.0075018754688672,1,2,3,4,5\n")
+    monkeypatch.setattr(F.Detector, "process", lambda *a, **k: pytest.fail("detected before refusing"))
+    for out, msg in ((tmp_path, "is a folder"), (src / "out.csv", "cannot write")):
+        assert main(["detect", str(src), "-o", str(out), "--model", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert "-o/--output" in err and msg in err and err.count("\n") == 1

@@ -322,7 +322,12 @@ class _RowWriter:
             for f in self.pending:
                 f.result()
         if self.pq is not None:
-            self.pq.close()                     # the footer; a file left by an error is removed anyway
+            try:
+                self.pq.close()                 # the footer
+            except Exception:
+                if kind is None:
+                    raise
+                # after an error the file is removed anyway: that error, not this one, is reported
         return False
 
 
@@ -345,7 +350,22 @@ def _input_file(a) -> Path:
     p = Path(a.input)
     if not p.exists():
         raise CLIError(f"INPUT: {p} does not exist")
+    _check_output(Path(a.output))
     return p
+
+
+def _check_output(out: Path) -> None:
+    """Refuse, before any compute, an output that cannot be written: a folder, or a place where no file can be
+    made (the output is written under a temporary name beside it, :func:`kkl_fdi.artifacts.atomic_open`)."""
+    import tempfile
+    if out.is_dir():
+        raise CLIError(f"-o/--output: {out} is a folder; name a file")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out.parent):
+            pass
+    except OSError as e:
+        raise CLIError(f"-o/--output: cannot write {out}: {e.strerror or e}") from None
 
 
 def _detect_hybrid(a, obs, det) -> int:
