@@ -1,0 +1,116 @@
+"""How good can an estimate be (issue 28), a first measurement: the learned observers against the true-model
+particle filter (:mod:`kkl_fdi.pf`) on the book's noisy test records, every figure measured in this one run.
+
+For ``--records`` of the build's noisy test records (σ as the dataset records it), from the dataset's
+burn-in on, the wrapped error of the unmeasured phases of:
+
+* the paper's observer and the geometry observer (``KKLObserver.estimate``, the book's own);
+* the particle filter with ``--particles`` N and with 2N particles (the true model, the noise levels, the
+  box as its prior): the doubling check of its convergence (goal: the RMSE changes by less than 5 %).
+
+Each gets the median, the RMSE with a 95 % bootstrap interval over records, the 95th percentile, the share
+of samples more than 1 rad off, and its seconds per sample and record; then the RMSE ratios, observer over
+reference, with their intervals (the same records resampled together). Needs a built book (``make book``).
+
+    python perf/estimation_reference.py [--records 6] [--particles 10000] [--seed 0]
+"""
+import argparse
+import json
+
+import numpy as np
+
+from kkl_fdi import layout as L
+from kkl_fdi.book.pipeline import load_dataset
+from kkl_fdi.observer import KKLObserver
+from kkl_fdi.pf import particle_filter
+from kkl_fdi.utils import wrap
+
+BOOT = 2000
+
+
+def errors(x_hat, x, un, m) -> np.ndarray:
+    """Wrapped errors (records, samples, unmeasured) from the mask ``m`` of samples on."""
+    return wrap(x_hat[:, m][..., un] - x[:, m][..., un])
+
+
+def summary(e: np.ndarray, rng) -> dict:
+    """Median, RMSE (with a bootstrap interval over records), p95, share over 1 rad."""
+    a = np.abs(e)
+    per = np.mean(e ** 2, axis=(1, 2))                      # mean square error per record
+    boot = np.sqrt(per[rng.integers(0, per.size, (BOOT, per.size))].mean(1))
+    return {"median": float(np.median(a)), "rmse": float(np.sqrt(per.mean())),
+            "rmse_ci": [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))],
+            "p95": float(np.percentile(a, 95)), "over_1rad": float(np.mean(a > 1.0))}
+
+
+def ratio_ci(e_num, e_den, rng) -> list:
+    """95 % bootstrap interval of RMSE(num) / RMSE(den), the records resampled together."""
+    pn, pd = np.mean(e_num ** 2, axis=(1, 2)), np.mean(e_den ** 2, axis=(1, 2))
+    idx = rng.integers(0, pn.size, (BOOT, pn.size))
+    r = np.sqrt(pn[idx].mean(1) / pd[idx].mean(1))
+    return [float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5))]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--records", type=int, default=6)
+    ap.add_argument("--particles", type=int, default=10000)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    if a.records <= 0:
+        ap.error(f"--records: must be > 0, got {a.records}")
+    ds = load_dataset("test_noisy")
+    k = min(a.records, ds.y.shape[0])
+    t, y, x = ds.t, ds.y[:k], ds.x[:k]
+    cfg = ds.config
+    sigma_w, sigma_v = float(cfg["sigma_w"]), float(cfg["sigma_v"])
+    m = t >= cfg["burn_in"] - 1e-12
+    rng = np.random.default_rng(a.seed)
+    out = {"records": k, "samples": int(t.size), "burn_in_s": cfg["burn_in"], "sigma_w": sigma_w, "sigma_v": sigma_v}
+    est, err = {}, {}
+    import time
+    for variant in ("paper", "geometry"):
+        d = L.observer_dir(variant)
+        if not (d / "weights.pt").exists():
+            print(f"{variant}: no observer at {d}, left out", flush=True)
+            continue
+        obs = KKLObserver.load(d)
+        t0 = time.perf_counter()
+        est[variant] = obs.estimate(t, y).x_hat
+        out[f"{variant}_s_per_sample"] = (time.perf_counter() - t0) / (k * t.size)
+        system = obs.system
+    un = [j for j in range(system.n_x) if j not in system.measured]
+    for n in (a.particles, 2 * a.particles):
+        res = particle_filter(system, t, y, sigma_w, sigma_v, n_particles=n, seed=a.seed)
+        name = f"pf_{n}"
+        est[name] = res.x_hat
+        out[f"{name}_s_per_sample"] = res.seconds_per_sample
+        out[f"{name}_collapses"] = res.collapses.tolist()
+        out[f"{name}_ess_min"] = res.ess_min.tolist()
+        print(f"particle filter, {n} particles: {res.seconds_per_sample * 1e3:.1f} ms per sample and record, "
+              f"collapses (ESS < 10) per record {res.collapses.tolist()}", flush=True)
+    for name, xh in est.items():
+        err[name] = errors(xh, x, un, m)
+        out[name] = summary(err[name], rng)
+    ref = f"pf_{2 * a.particles}"
+    out["doubling_rmse_change"] = out[ref]["rmse"] / out[f"pf_{a.particles}"]["rmse"] - 1
+    for name in est:
+        if name != ref:
+            out[f"{name}_over_ref"] = {"rmse": out[name]["rmse"] / out[ref]["rmse"],
+                                       "ci": ratio_ci(err[name], err[ref], rng)}
+    print(f"\n{k} noisy test records, σ_w = {sigma_w:g}, σ_v = {sigma_v:g}, from {cfg['burn_in']:g} s on; "
+          f"unmeasured phases, wrapped error (rad)")
+    print(f"{'estimator':<16}{'median':>8}{'RMSE':>8}{'95 % CI':>18}{'p95':>8}{'> 1 rad':>9}{'RMSE / ref':>12}")
+    for name in est:
+        s = out[name]
+        r = out.get(f"{name}_over_ref", {}).get("rmse", 1.0)
+        ci = f"[{s['rmse_ci'][0]:.3f}, {s['rmse_ci'][1]:.3f}]"
+        print(f"{name:<16}{s['median']:>8.3f}{s['rmse']:>8.3f}{ci:>18}"
+              f"{s['p95']:>8.3f}{100 * s['over_1rad']:>8.2f}%{r:>12.2f}")
+    print(f"doubling the particles changed the reference's RMSE by {100 * out['doubling_rmse_change']:+.1f} % "
+          f"(goal: under 5 %)")
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
