@@ -5,8 +5,12 @@ For ``--records`` of the build's noisy test records (σ as the dataset records i
 burn-in on, the wrapped error of the unmeasured phases of:
 
 * the paper's observer and the geometry observer (``KKLObserver.estimate``, the book's own);
-* the particle filter with ``--particles`` N and with 2N particles (the true model, the noise levels, the
-  box as its prior): the doubling check of its convergence (goal: the RMSE changes by less than 5 %).
+* the particle filter started from each record's true initial state, with ``--particles`` N and with 2N
+  particles (the true model and noise levels): the best estimate given the start, the estimation
+  counterpart of the FDI ceiling, and the doubling check of its convergence (goal: the RMSE changes by
+  less than 5 %);
+* the same filter started from the prior (the box), with N particles: the global reference the issue
+  asks for, if N particles are enough to find the unmeasured phases.
 
 Each gets the median, the RMSE with a 95 % bootstrap interval over records, the 95th percentile, the share
 of samples more than 1 rad off, and its seconds per sample and record; then the RMSE ratios, observer over
@@ -80,35 +84,37 @@ def main():
         out[f"{variant}_s_per_sample"] = (time.perf_counter() - t0) / (k * t.size)
         system = obs.system
     un = [j for j in range(system.n_x) if j not in system.measured]
-    for n in (a.particles, 2 * a.particles):
-        res = particle_filter(system, t, y, sigma_w, sigma_v, n_particles=n, seed=a.seed)
-        name = f"pf_{n}"
+    for n, start in ((a.particles, "truth"), (2 * a.particles, "truth"), (a.particles, "prior")):
+        res = particle_filter(system, t, y, sigma_w, sigma_v, n_particles=n, seed=a.seed,
+                              x0=x[:, 0] if start == "truth" else None)
+        name = f"pf_{start}_{n}"
         est[name] = res.x_hat
         out[f"{name}_s_per_sample"] = res.seconds_per_sample
         out[f"{name}_collapses"] = res.collapses.tolist()
         out[f"{name}_ess_min"] = res.ess_min.tolist()
-        print(f"particle filter, {n} particles: {res.seconds_per_sample * 1e3:.1f} ms per sample and record, "
-              f"collapses (ESS < 10) per record {res.collapses.tolist()}", flush=True)
+        print(f"particle filter from the {start}, {n} particles: {res.seconds_per_sample * 1e3:.1f} ms per sample "
+              f"and record, collapses (ESS < 10) per record {res.collapses.tolist()}", flush=True)
     for name, xh in est.items():
         err[name] = errors(xh, x, un, m)
         out[name] = summary(err[name], rng)
-    ref = f"pf_{2 * a.particles}"
-    out["doubling_rmse_change"] = out[ref]["rmse"] / out[f"pf_{a.particles}"]["rmse"] - 1
+    ref = f"pf_truth_{2 * a.particles}"
+    out["doubling_rmse_change"] = out[ref]["rmse"] / out[f"pf_truth_{a.particles}"]["rmse"] - 1
     for name in est:
         if name != ref:
             out[f"{name}_over_ref"] = {"rmse": out[name]["rmse"] / out[ref]["rmse"],
                                        "ci": ratio_ci(err[name], err[ref], rng)}
     print(f"\n{k} noisy test records, σ_w = {sigma_w:g}, σ_v = {sigma_v:g}, from {cfg['burn_in']:g} s on; "
           f"unmeasured phases, wrapped error (rad)")
-    print(f"{'estimator':<16}{'median':>8}{'RMSE':>8}{'95 % CI':>18}{'p95':>8}{'> 1 rad':>9}{'RMSE / ref':>12}")
+    print(f"ref: {ref}")
+    print(f"{'estimator':<20}{'median':>8}{'RMSE':>8}{'95 % CI':>18}{'p95':>8}{'> 1 rad':>9}{'RMSE / ref':>12}")
     for name in est:
         s = out[name]
         r = out.get(f"{name}_over_ref", {}).get("rmse", 1.0)
         ci = f"[{s['rmse_ci'][0]:.3f}, {s['rmse_ci'][1]:.3f}]"
-        print(f"{name:<16}{s['median']:>8.3f}{s['rmse']:>8.3f}{ci:>18}"
+        print(f"{name:<20}{s['median']:>8.3f}{s['rmse']:>8.3f}{ci:>18}"
               f"{s['p95']:>8.3f}{100 * s['over_1rad']:>8.2f}%{r:>12.2f}")
-    print(f"doubling the particles changed the reference's RMSE by {100 * out['doubling_rmse_change']:+.1f} % "
-          f"(goal: under 5 %)")
+    change = 100 * out["doubling_rmse_change"]
+    print(f"doubling the particles of the filter from the truth changed its RMSE by {change:+.1f} % (goal: under 5 %)")
     print(json.dumps(out))
 
 

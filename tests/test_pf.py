@@ -75,15 +75,29 @@ def test_the_particle_filter_matches_the_kalman_filter_on_a_linear_gaussian_syst
     assert np.sqrt(np.mean((blind.x_hat[:, late, 1] - kf[:, late, 1]) ** 2)) > 2 * gap
 
 
-def test_the_particle_filter_tracks_the_kuramoto_network_on_the_circle():
+def test_the_particle_filter_from_the_truth_tracks_the_kuramoto_network_on_the_circle():
     s = kuramoto()
     t = np.arange(150) * 0.0075
-    x = rk4(s, np.random.default_rng(2).uniform(-2, 2, (1, s.n_x)), t, sigma_w=0.02, seed=3)
+    sw = 0.5          # process noise large enough that the readings, not the known start, carry the estimate
+    x = rk4(s, np.random.default_rng(2).uniform(-2, 2, (1, s.n_x)), t, sigma_w=sw, seed=3)
     y = s.h(x) + 0.02 * np.random.default_rng(6).standard_normal(s.h(x).shape)
-    pf = particle_filter(s, t, y, 0.02, 0.02, n_particles=1000, seed=0)
-    e_meas = wrap(pf.x_hat[..., list(s.measured)] - x[..., list(s.measured)])
-    assert np.sqrt(np.mean(e_meas[:, 20:] ** 2)) < 0.03          # the measured phases, to about σ_v
+    pf = particle_filter(s, t, y, sw, 0.02, n_particles=1000, seed=0, x0=x[:, 0])
+    un = [j for j in range(s.n_x) if j not in s.measured]
+    me = list(s.measured)
+    open_loop = rk4(s, x[:, 0], t)             # the known start alone, without the readings
+    err = {name: np.sqrt(np.mean(wrap(xh[..., me] - x[..., me]) ** 2)) for name, xh in (("pf", pf.x_hat),
+                                                                                          ("open", open_loop))}
+    assert err["pf"] < 0.6 * err["open"] and err["pf"] < 0.02, err
+    assert np.sqrt(np.mean(wrap(pf.x_hat[..., un] - x[..., un]) ** 2)) < 0.1
     assert np.isfinite(pf.x_hat).all() and pf.ess_min.min() >= 1.0 and pf.seconds_per_sample > 0
+    # the weights follow the readings: readings frozen at the first one drag the measured phases away
+    frozen = particle_filter(s, t, np.repeat(y[:, :1], t.size, axis=1), sw, 0.02, n_particles=1000, x0=x[:, 0])
+    assert np.sqrt(np.mean(wrap(frozen.x_hat[..., me] - x[..., me]) ** 2)) > 0.05
+    # from the prior: the counts of a run are reported per record, whatever the filter found
+    prior = particle_filter(s, t[:40], y[:, :40], 0.02, 0.02, n_particles=500, seed=1)
+    assert prior.collapses.shape == prior.resamples.shape == (1,) and prior.collapses[0] <= 40
+    with pytest.raises(ValueError, match="x0"):
+        particle_filter(s, t, y, 0.02, 0.02, n_particles=10, x0=x[0, 0])
     assert ESS_FLOOR > 1
 
 

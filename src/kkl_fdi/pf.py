@@ -19,11 +19,17 @@ v_k ~ N(0, σ_v² I).
 * **Estimate.** The weighted mean, on the circle for the periodic coordinates: around the heaviest
   particle, x̂ = x_ref + atan2(Σ w sin(x − x_ref), Σ w cos(x − x_ref)), so that an estimate of an
   unwrapped phase stays unwrapped.
-* **Resampling** (systematic) when the effective sample size falls under half the particles, then
-  *roughening* (Gordon, Salmond and Smith 1993): a Gaussian jitter of ``roughen`` · (the particles' spread
-  per coordinate) · N^(−1/n_x), which keeps a filter with little process noise from collapsing onto a
-  few copies of one particle. The jitter is an approximation, so the filter's own convergence is checked
-  by doubling the particles (``perf/estimation_reference.py``).
+* **Resampling** (systematic) when the effective sample size falls under half the particles, then the
+  kernel of Liu and West (2001): each particle is drawn towards the particles' mean by a = √(1 − h²) and
+  jittered by h = ``roughen`` times their spread per coordinate, so that resampling keeps the mean and
+  the variance while it gives copies of one particle room to differ (the process noise alone is
+  σ_w·Δt per step). The kernel is an approximation, so the filter's own convergence is checked by
+  doubling the particles (``perf/estimation_reference.py``).
+* **From the truth** (``x0``): every particle starts at the record's true initial state. That filter is
+  the estimation counterpart of the FDI page's ceiling: the best estimate *given* the initial state, a
+  bound that no estimator started from the prior can beat on average. Started from the prior, this
+  filter needs far more particles to find the unmeasured phases than a reference run can afford (the
+  closing notes of issue 28 give the measurements).
 * **Collapse.** A step whose effective sample size before resampling is under :data:`ESS_FLOOR` is
   counted, per record, and reported: it is never hidden by the resampling that follows it.
 """
@@ -81,9 +87,11 @@ def check_inputs(system, t, y, sigma_w: float, sigma_v: float, n_particles: int,
 
 
 def particle_filter(system, t, y, sigma_w: float, sigma_v: float, n_particles: int = 20000, seed: int = 0,
-                    roughen: float = 0.2, device=None) -> PFResult:
+                    roughen: float = 0.05, x0=None, device=None) -> PFResult:
     """Run the particle filter on records ``y`` (B, T, n_y) sampled at ``t`` (T,); see the module docstring.
-    Runs in torch, float64, on ``device`` (default: CUDA when present, else the CPU), all records at once."""
+    ``x0`` (B, n_x): start every particle of each record there (the filter from the truth) instead of the
+    prior. Runs in torch, float64, on ``device`` (default: CUDA when present, else the CPU), all records at
+    once."""
     import torch
 
     from .simulate import rk4_step
@@ -102,14 +110,20 @@ def particle_filter(system, t, y, sigma_w: float, sigma_v: float, n_particles: i
 
     lo, hi = (float(v) for v in system.box)
     yt = torch.as_tensor(y, **dd)
-    x = lo + (hi - lo) * torch.rand(B, N, n_x, generator=gen, **dd)
-    x[..., meas] = yt[:, None, 0] + sigma_v * normal(B, N, len(meas))
+    if x0 is None:
+        x = lo + (hi - lo) * torch.rand(B, N, n_x, generator=gen, **dd)
+        x[..., meas] = yt[:, None, 0] + sigma_v * normal(B, N, len(meas))
+    else:
+        x0 = np.asarray(x0, dtype=np.float64)
+        if x0.shape != (B, n_x) or not np.isfinite(x0).all():
+            raise ValueError(f"x0: expected finite initial states of shape {(B, n_x)}, got {x0.shape}")
+        x = torch.as_tensor(x0, **dd)[:, None].repeat(1, N, 1)
     logw = torch.zeros(B, N, **dd)
     out = np.empty((B, T, n_x))
     collapses = np.zeros(B, dtype=int)
     resamples = np.zeros(B, dtype=int)
     ess_min = np.full(B, float(N))
-    jitter = roughen * N ** (-1.0 / n_x)
+    shrink = float(np.sqrt(max(0.0, 1.0 - roughen ** 2)))
     rows = torch.arange(B, device=dev)[:, None]
     f = system.f_torch
     t0 = time.perf_counter()
@@ -130,8 +144,12 @@ def particle_filter(system, t, y, sigma_w: float, sigma_v: float, n_particles: i
         if k > 0 and bool(low.any()):
             idx = _systematic(wts, gen)
             new = x[rows, idx]
-            spread = new.amax(dim=1, keepdim=True) - new.amin(dim=1, keepdim=True)
-            new = new + jitter * spread * normal(B, N, n_x)
+            # Liu-West kernel: shrink towards the mean by a, then a jitter of h times the spread, with
+            # a² + h² = 1, so that resampling keeps the particles' mean and variance
+            mu = new.mean(dim=1, keepdim=True)
+            dev_ = new - mu
+            sd = dev_.std(dim=1, keepdim=True)
+            new = mu + shrink * dev_ + roughen * sd * normal(B, N, n_x)
             keep = low[:, None, None]
             x = torch.where(keep, new, x)
             logw = torch.where(low[:, None], torch.zeros_like(logw), logw)
