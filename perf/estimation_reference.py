@@ -73,6 +73,8 @@ def main():
     out = {"records": k, "samples": int(t.size), "burn_in_s": cfg["burn_in"], "sigma_w": sigma_w, "sigma_v": sigma_v}
     est, err = {}, {}
     import time
+
+    import scipy.signal  # noqa: F401  (the z-filter's import, 1.5 s here, before the clocks start)
     for variant in ("paper", "geometry"):
         d = L.observer_dir(variant)
         if not (d / "weights.pt").exists():
