@@ -106,7 +106,8 @@ def test_the_particle_filter_refuses_bad_input_naming_the_parameter():
     t = np.arange(10) * 0.0075
     y = np.zeros((1, 10, s.n_y))
     for kw, name in ((dict(n_particles=0), "n_particles"), (dict(n_particles=2.5), "n_particles"),
-                     (dict(sigma_v=0.0), "sigma_v"), (dict(sigma_w=-1.0), "sigma_w"), (dict(roughen=-0.1), "roughen")):
+                     (dict(sigma_v=0.0), "sigma_v"), (dict(sigma_w=-1.0), "sigma_w"), (dict(roughen=-0.1), "roughen"),
+                     (dict(roughen=1.0), "roughen")):
         args = {**dict(sigma_w=0.02, sigma_v=0.02, n_particles=10), **kw}
         with pytest.raises(ValueError, match=name):
             particle_filter(s, t, y, **args)

@@ -70,8 +70,9 @@ def check_inputs(system, t, y, sigma_w: float, sigma_v: float, n_particles: int,
         raise ValueError(f"sigma_v: the measurement noise must be > 0 (the likelihood divides by it), got {sigma_v}")
     if not np.isfinite(sigma_w) or sigma_w < 0:
         raise ValueError(f"sigma_w: the process noise must be ≥ 0, got {sigma_w}")
-    if not np.isfinite(roughen) or roughen < 0:
-        raise ValueError(f"roughen: must be ≥ 0, got {roughen}")
+    if not np.isfinite(roughen) or not 0 <= roughen < 1:
+        raise ValueError(f"roughen: the kernel's share h of the spread must lie in [0, 1) (its shrinkage is "
+                         f"√(1 − h²)), got {roughen}")
     if not _periodic(system).any():
         raise ValueError(f"system: {getattr(system, 'name', system)} declares no periodic coordinate; this is the "
                          "filter on the torus (for a system without angles, the UKF of kkl_fdi.ukf is the reference)")
