@@ -32,6 +32,7 @@ parts:
           - file: notebooks/09_benchmark_ceiling
           - file: notebooks/10_long_horizon
           - file: notebooks/11_limit
+          - file: notebooks/12_estimation
       - file: book/systems
         sections:
           - file: notebooks/sys_kuramoto6_01_model

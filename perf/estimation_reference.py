@@ -1,5 +1,8 @@
 """How good can an estimate be (issue 28), a first measurement: the learned observers against the true-model
 particle filter (:mod:`kkl_fdi.pf`) on the book's noisy test records, every figure measured in this one run.
+The book's page (notebook 12, :mod:`kkl_fdi.estimation`) runs the filter from the truth and the hybrid; this
+script adds the filter from the prior, which the build leaves out
+because it does not converge with the particles a build can afford.
 
 For ``--records`` of the build's noisy test records (σ as the dataset records it), from the dataset's
 burn-in on, the wrapped error of the unmeasured phases of:
@@ -25,34 +28,10 @@ import numpy as np
 
 from kkl_fdi import layout as L
 from kkl_fdi.book.pipeline import load_dataset
+from kkl_fdi.estimation import error_summary as summary
+from kkl_fdi.estimation import ratio_ci, wrapped_errors
 from kkl_fdi.observer import KKLObserver
 from kkl_fdi.pf import particle_filter
-from kkl_fdi.utils import wrap
-
-BOOT = 2000
-
-
-def errors(x_hat, x, un, m) -> np.ndarray:
-    """Wrapped errors (records, samples, unmeasured) from the mask ``m`` of samples on."""
-    return wrap(x_hat[:, m][..., un] - x[:, m][..., un])
-
-
-def summary(e: np.ndarray, rng) -> dict:
-    """Median, RMSE (with a bootstrap interval over records), p95, share over 1 rad."""
-    a = np.abs(e)
-    per = np.mean(e ** 2, axis=(1, 2))                      # mean square error per record
-    boot = np.sqrt(per[rng.integers(0, per.size, (BOOT, per.size))].mean(1))
-    return {"median": float(np.median(a)), "rmse": float(np.sqrt(per.mean())),
-            "rmse_ci": [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))],
-            "p95": float(np.percentile(a, 95)), "over_1rad": float(np.mean(a > 1.0))}
-
-
-def ratio_ci(e_num, e_den, rng) -> list:
-    """95 % bootstrap interval of RMSE(num) / RMSE(den), the records resampled together."""
-    pn, pd = np.mean(e_num ** 2, axis=(1, 2)), np.mean(e_den ** 2, axis=(1, 2))
-    idx = rng.integers(0, pn.size, (BOOT, pn.size))
-    r = np.sqrt(pn[idx].mean(1) / pd[idx].mean(1))
-    return [float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5))]
 
 
 def main():
@@ -85,7 +64,6 @@ def main():
         est[variant] = obs.estimate(t, y).x_hat
         out[f"{variant}_s_per_sample"] = (time.perf_counter() - t0) / (k * t.size)
         system = obs.system
-    un = [j for j in range(system.n_x) if j not in system.measured]
     for n, start in ((a.particles, "truth"), (2 * a.particles, "truth"), (a.particles, "prior")):
         res = particle_filter(system, t, y, sigma_w, sigma_v, n_particles=n, seed=a.seed,
                               x0=x[:, 0] if start == "truth" else None)
@@ -97,7 +75,7 @@ def main():
         print(f"particle filter from the {start}, {n} particles: {res.seconds_per_sample * 1e3:.1f} ms per sample "
               f"and record, collapses (ESS < 10) per record {res.collapses.tolist()}", flush=True)
     for name, xh in est.items():
-        err[name] = errors(xh, x, un, m)
+        err[name] = wrapped_errors(system, xh, x, m)
         out[name] = summary(err[name], rng)
     ref = f"pf_truth_{2 * a.particles}"
     out["doubling_rmse_change"] = out[ref]["rmse"] / out[f"pf_truth_{a.particles}"]["rmse"] - 1

@@ -221,6 +221,10 @@ def job_table(profile=None) -> dict:
     for job, where in limit_jobs(ART, prof, benches[0], ceiling[0] if ceiling else None,
                                  slow.writes if slow else []):
         add(job, where)
+    hybrid = [b for b in benches if "hybrid-glr" in ((b.get("parameters") or {}).get("methods") or [])]
+    if hybrid:
+        for job, where in estimation_jobs(ART, prof, slow.writes if slow else []):
+            add(job, where)
     for k, ch in enumerate(_read_runs("systems.yml")):
         where = f"systems.yml entry {k + 1} ({ch['name']})"
         nbs = ch.get("notebooks")
@@ -465,6 +469,30 @@ def limit_jobs(A: str, prof: dict, bench: dict, ceiling: dict | None = None, slo
               reads=setup + obs + files + gathered, writes=[]), where
 
 
+def estimation_jobs(A: str, prof: dict, slow=()):
+    """The estimation study of the main chain (notebook 12): one job runs every estimator on the first noisy
+    test records (the particle filters are most of its cost), then the page. It needs the hybrid's
+    calibration, which the benchmark run with ``hybrid-glr`` writes. ``slow``: the files of the slower-filter
+    observer (:func:`slow_job`), an estimator of the study too."""
+    from kkl_fdi import layout as L
+    from kkl_fdi.estimation import SETTINGS
+    where = "main chain: 12_estimation"
+    system = _system_of(_merge(prof, "01_model", {}))
+    from kkl_fdi.design import variants_for
+    if "geometry" not in variants_for(system):
+        return
+    p12 = {**notebook_parameters("12_estimation"), **_merge(prof, "12_estimation", {})}
+    R = Path(A)
+    reads = ([str(L.setup_path(R))] + datasets(A, ("test_noisy",)) + observer_files(A, "paper")
+             + observer_files(A, "geometry") + [thresholds_file(A, "geometry", "hybrid")] + list(slow))
+    files = [str(f) for f in L.estimation_paths(R)]
+    yield Job(name="estimation_main", kind="estimation", chain="main", artifacts=A,
+              params={k: p12[k] for k in SETTINGS}, reads=reads, writes=files,
+              records=int(p12["records"]) * int(p12["particles"])), where
+    yield Job(name="12_estimation", kind="notebook", chain="main", artifacts=A, notebook="12_estimation",
+              params=_merge(prof, "12_estimation", {}), title=None, reads=reads + files, writes=[]), where
+
+
 @functools.cache
 def keys() -> dict:
     """The parameters that decide each kind of job, by name, from the library and the book's recipes:
@@ -594,6 +622,8 @@ def estimate_seconds(job: Job) -> float:
         return 3 + 1e-5 * job.records
     if job.kind == "limit":
         return 10 + 3 * p["n_twins"]
+    if job.kind == "estimation":           # records = records × particles: the particle filters (N and 2N)
+        return 5 + 0.027 * job.records
     if job.kind == "long_gather":
         return 5 + 0.02 * p["cost_seeds"] * 65 + 0.02 * p["cost_fault_free"]
     return 3

@@ -25,6 +25,7 @@ MAKERS = {
     "benchmark calibration": "the benchmark's calibration job (make book)",
     "long-run part": "notebooks/10_long_horizon.ipynb (make book: its long_main_records job)",
     "limit study": "notebooks/11_limit.ipynb (make book: its limit_main job)",
+    "estimation study": "notebooks/12_estimation.ipynb (make book: its estimation_main job)",
 }
 
 

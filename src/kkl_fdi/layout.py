@@ -194,3 +194,10 @@ def limit_dir(root=None) -> Path:
 def limit_paths(root=None) -> tuple[Path, Path]:
     """``limit/limit.npz`` (the signatures) and ``limit/limit.json`` (the rest, settings and hashes)."""
     return limit_dir(root) / "limit.npz", limit_dir(root) / "limit.json"
+
+
+def estimation_paths(root=None) -> tuple[Path, Path]:
+    """``estimation/estimation.npz`` (errors, local bound) and ``estimation/estimation.json`` (the rest):
+    the estimation study of notebook 12 (:mod:`kkl_fdi.estimation`)."""
+    d = _base(root) / "estimation"
+    return d / "estimation.npz", d / "estimation.json"

@@ -220,9 +220,18 @@ def run_limit(job: J.Job, log) -> None:
     print(f"limit study: {res['seconds']:.1f} s", file=log)
 
 
+def run_estimation(job: J.Job, log) -> None:
+    from kkl_fdi import estimation as E
+    from kkl_fdi.book import pipeline
+    A = ROOT / job.artifacts
+    E.run_and_save(A, E.EstimationSpec.from_parameters(job.params), lambda s: print(s, file=log, flush=True),
+                   **pipeline.estimation_inputs(A))
+
+
 RUN = {"notebook": run_notebook, "setup": run_setup, "data": run_data, "train": run_train, "train_bank": run_train_bank,
        "bench_calib": run_bench_calib, "bench_chunk": run_bench_chunk, "bench_gather": run_bench_gather,
-       "long_part": run_long_part, "long_gather": run_long_gather, "limit": run_limit}
+       "long_part": run_long_part, "long_gather": run_long_gather, "limit": run_limit,
+       "estimation": run_estimation}
 
 
 def main(argv=None) -> int:

@@ -91,6 +91,32 @@ def load_observer(variant: str | None = None, root=None, expect: dict | None = N
     return KKLObserver.load(observer_dir(variant, root), expect=expect)
 
 
+def estimation_inputs(root=None) -> dict:
+    """What the estimation study (notebook 12, :func:`kkl_fdi.estimation.study`) runs on: the noisy test
+    records and their noise levels, the paper and geometry observers notebook 03 trained (and the one with a
+    slower z-filter, when notebook 11's job trained it), and the hybrid's
+    calibration beside the geometry observer (``thresholds_hybrid.json``, made by the benchmark run that has
+    ``hybrid-glr``), with the hashes that decide the study (:func:`kkl_fdi.estimation.inputs_of`)."""
+    from ..artifacts import config_hash, sha256_file
+    from ..estimation import inputs_of
+    from ..thresholds import read_thresholds, thresholds_path
+    ds = load_dataset("test_noisy", root)
+    have = trained_variants(root, default_first=False)
+    observers = trained_observers(root, [v for v in ("paper", "geometry") if v in have])
+    if "geometry" not in observers:
+        raise ValueError("estimation study: needs the geometry observer (the hybrid is anchored on it)")
+    slow = slow_observer(root)
+    if slow is not None:
+        from ..benchmark import SLOW
+        observers[SLOW] = slow
+    d = observer_dir("geometry", root)
+    hybrid = read_thresholds(d, "hybrid")["values"]
+    cfg = ds.config
+    return {"system": observers["geometry"].system, "t": ds.t, "x": ds.x, "y": ds.y, "observers": observers,
+            "hybrid": hybrid, "sigma_w": float(cfg["sigma_w"]), "sigma_v": float(cfg["sigma_v"]),
+            "inputs": inputs_of(observers, sha256_file(thresholds_path(d, "hybrid")), config_hash(cfg))}
+
+
 def trained_observers(root=None, variants=None) -> dict:
     """{variant: observer} for ``variants`` (None: every one notebook 03 trained, in the order of
     :data:`kkl_fdi.models.VARIANTS`)."""

@@ -65,3 +65,7 @@
   n_noise: 4
   t_end: 8.0
   onset: 3.0
+12_estimation:
+  records: 2
+  particles: 50
+  every: 20
