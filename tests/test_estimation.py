@@ -72,3 +72,4 @@ def test_the_saved_study_comes_back_and_refuses_other_settings(tmp_path):
         E.load(tmp_path, E.EstimationSpec(particles=7), inputs)
     with pytest.raises(ValueError, match="other settings"):
         E.load(tmp_path, spec, {"data": "xyz"})
+

@@ -108,6 +108,11 @@ def observers_phrase(variants, phase_symmetric: bool) -> str:
 NOT_RUN = "not run in this build"
 
 
+#: The glued value of a method that :func:`kkl_fdi.benchmark.matched_delays` leaves out.
+UNMATCHED = ("– (unmatched: no threshold multiplier of the sweep keeps all its fault-free runs free of false "
+             "alarms)")
+
+
 def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
     """Glue notebook 11's numbers on the hybrid (``hy_*``) from :func:`kkl_fdi.benchmark.hybrid_summary`
     ``hs``, :func:`kkl_fdi.benchmark.matched_delays` ``hy``, the ceiling run's results ``bench``, the best
@@ -151,5 +156,10 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
         "hy_prior_off": p.get("ff_off_lock", "–"), "hy_off": h.get("ff_off_lock", "–"),
         "hy_restarted": h.get("restarted", "–"), "hy_ff_restarted": h.get("ff_restarted", "–"),
         "hy_restart_kinds": h.get("restart_kinds", "–"), "hy_tight": f"{WITHIN[1]:g}"}
+    for m, names in (("hybrid-glr", ("hy_within2", "hy_within12", "hy_smooth", "hy_abrupt", "hy_healthy")),
+                     (kkl, ("hy_kkl_within2", "hy_smooth_kkl", "hy_abrupt_kkl", "hy_healthy_kkl"))):
+        if m in unmatched:        # say why, rather than a bare dash: the sweep has no point without false alarms
+            for key in names:
+                values[key] = UNMATCHED
     for key in keys:
         glue(key, values[key])
