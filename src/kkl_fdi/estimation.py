@@ -119,8 +119,9 @@ def study(system, t, x, y, observers: dict, hybrid: dict, sigma_w: float, sigma_
     {name: (B, T', n_un) float32} from ``t_eval`` on, the local bound (B, K, n_un) at the window ends
     ``t_bound`` (K,), the posterior Cramér–Rao bound's variances {``pcrb_truth``, ``pcrb_prior``: (B, T', n_un)},
     the seconds per sample and record of each estimator, the filters' diagnostics, and ``every_record``: the
-    summaries (:func:`error_summary`, and the records still more than 1 rad off from ``t_late`` on) of the
-    estimators that cost little (the learned observers and the UKF) on every record of ``y``."""
+    summaries (:func:`error_summary`, the RMSE from ``t_late`` on, and the records still more than 1 rad off
+    from ``t_late`` on) of the estimators that cost little (the learned observers, the UKF and the hybrid) on
+    every record of ``y``; they run on every record at once, and the table's rows are their first records."""
     from .hybrid import hybrid_bank
     from .observability import local_bound, pcrb, window_gramian
     from .pf import particle_filter
@@ -128,49 +129,54 @@ def study(system, t, x, y, observers: dict, hybrid: dict, sigma_w: float, sigma_
     spec = spec.validate()
     say = progress or (lambda s: None)
     t = np.asarray(t, dtype=np.float64)
-    B = min(int(spec.records), np.asarray(y).shape[0])
-    x_all, y_all = x, y
-    x, y = np.asarray(x, dtype=np.float64)[:B], np.asarray(y, dtype=np.float64)[:B]
+    x_all, y_all = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    n_all = y_all.shape[0]
+    B = min(int(spec.records), n_all)
+    x, y = x_all[:B], y_all[:B]
     settings = dict(hybrid["settings"])
     t_eval = float(settings["t_anchor"])
     mask = t >= t_eval - 1e-9
-    est, cost, diag = {}, {}, {}
+    est, cost, diag, est_all = {}, {}, {}, {}
 
-    def timed(name, fn):
+    def timed(name, fn, n):
         t0 = time.perf_counter()
         out = fn()
-        cost[name] = (time.perf_counter() - t0) / (B * t.size)
-        say(f"{name}: {cost[name] * 1e6:.1f} µs per sample and record")
+        cost[name] = (time.perf_counter() - t0) / (n * t.size)
+        say(f"{name}: {cost[name] * 1e6:.1f} µs per sample and record ({n} records at once)")
         return out
 
+    # the estimators that cost little run on every record the dataset has (the page's claims on how often
+    # one stays lost rest on these, not on the particle filter's few records); the first B are the table's
     for v in ("paper", "geometry", SLOW):
         if v in observers:
-            est[v] = timed(v, lambda o=observers[v]: o.estimate(t, y).x_hat)
-    est["ukf"] = timed("ukf", lambda: ukf(system, t, y, sigma_w=sigma_w, sigma_v=sigma_v, device=device)["x_hat"])
-    if "geometry" in est:
+            est_all[v] = timed(v, lambda o=observers[v]: o.estimate(t, y_all).x_hat, n_all)
+    est_all["ukf"] = timed("ukf", lambda: ukf(system, t, y_all, sigma_w=sigma_w, sigma_v=sigma_v,
+                                              device=device)["x_hat"], n_all)
+    if "geometry" in est_all:
         res = timed("hybrid", lambda: hybrid_bank(
-            system, t, y, est["geometry"], t_anchor=t_eval, x0_sd=np.asarray(hybrid["x0_sd"], dtype=np.float64),
-            sigma_w=sigma_w, sigma_v=sigma_v, start=settings.get("start"), reanchor_k=settings["reanchor_k"],
-            bias_rate=settings["bias_rate"], q_inflation=settings.get("q_inflation", 1.0), device=device))
-        est["hybrid"] = res.x_nominal
-        diag["hybrid_restarts"] = res.n_reanchors.tolist()
+            system, t, y_all, est_all["geometry"], t_anchor=t_eval,
+            x0_sd=np.asarray(hybrid["x0_sd"], dtype=np.float64), sigma_w=sigma_w, sigma_v=sigma_v,
+            start=settings.get("start"), reanchor_k=settings["reanchor_k"], bias_rate=settings["bias_rate"],
+            q_inflation=settings.get("q_inflation", 1.0), device=device), n_all)
+        est_all["hybrid"] = res.x_nominal
+        diag["hybrid_restarts"] = res.n_reanchors[:B].tolist()
+        diag["hybrid_restarts_all"] = int(res.n_reanchors.sum())
+        diag["hybrid_restarted_all"] = int((res.n_reanchors > 0).sum())
+    est = {k: v[:B] for k, v in est_all.items()}
     for name, n in (("pf_n", spec.particles), ("pf_2n", 2 * spec.particles)):
         r = timed(name, lambda n=n: particle_filter(system, t, y, sigma_w, sigma_v, n_particles=n, seed=spec.seed,
-                                                    x0=x[:, 0], device=device))
+                                                    x0=x[:, 0], device=device), B)
         est[name] = r.x_hat
         diag[f"{name}_collapses"] = r.collapses.tolist()
         diag[f"{name}_ess_min"] = r.ess_min.tolist()
-    # the estimators that cost little, on every record the dataset has: the page's claims on global
-    # convergence rest on these, not on the particle filter's few records
-    x_all, y_all = np.asarray(x_all, dtype=np.float64), np.asarray(y_all, dtype=np.float64)
-    est_all = {v: observers[v].estimate(t, y_all).x_hat for v in ("paper", "geometry", SLOW) if v in observers}
-    est_all["ukf"] = ukf(system, t, y_all, sigma_w=sigma_w, sigma_v=sigma_v, device=device)["x_hat"]
     late_all = t[mask] >= float(settings.get("start") or t_eval) - 1e-9
     rng = np.random.default_rng(spec.seed)
     every_record = {}
     for k, v in est_all.items():
         e = wrapped_errors(system, v, x_all, mask)
-        every_record[k] = {**error_summary(e, rng), "records": int(e.shape[0]),
+        s = error_summary(e, rng)
+        s2 = error_summary(e[:, late_all], rng)
+        every_record[k] = {**s, "rmse_late": s2["rmse"], "rmse_late_ci": s2["rmse_ci"], "records": int(e.shape[0]),
                            "records_off_late": int((np.abs(e[:, late_all]).max(axis=(1, 2)) > 1.0).sum())}
     say(f"every record ({x_all.shape[0]}): " + ", ".join(f"{k} RMSE {v['rmse']:.3f}" for k, v in every_record.items()))
     t0 = time.perf_counter()
