@@ -30,6 +30,11 @@ v_k ~ N(0, σ_v² I).
   bound that no estimator started from the prior can beat on average. Started from the prior, this
   filter needs far more particles to find the unmeasured phases than a reference run can afford (the
   closing notes of issue 28 give the measurements).
+* **Why not pyRecEst.** pyRecEst's ``HypertoroidalParticleFilter`` (KIT-ISAS), the maintained one on the
+  torus, was read and not used: it is one filter object per record (this one runs every record of a batch in
+  one torch computation, on a GPU where there is one), it resamples without a kernel, so that with process
+  noise of σ_w·Δt per step copies of a particle stay identical and the cloud degenerates, and it would add a
+  dependency outside the pinned environment for what is a few dozen lines here.
 * **Collapse.** A step whose effective sample size before resampling is under :data:`ESS_FLOOR` is
   counted, per record, and reported: it is never hidden by the resampling that follows it.
 """
