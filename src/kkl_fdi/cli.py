@@ -550,13 +550,26 @@ def cmd_simulate(a) -> int:
         raise CLIError(f"--fault: {e}") from None
     if a.sigma < 0:
         raise CLIError(f"--sigma: must be ≥ 0, got {a.sigma}")
-    obs = _load(_model_dir(a.model))
+    if a.system is not None and a.model is not None:
+        raise CLIError("simulate: give --system or --model, not both")
+    if a.system is not None:             # a system of the user's own file: no observer needed
+        from .systems import SystemFileError, load_system
+        try:
+            system = load_system(a.system)
+        except SystemFileError as e:
+            raise CLIError(f"--system: {e}") from None
+        dt = None
+    else:
+        obs = _load(_model_dir(a.model))
+        system, dt = obs.system, obs.meta.get("dt")
+    for f in faults:
+        if not 1 <= f.sensor <= system.n_y:
+            raise CLIError(f"--fault: sensor {f.sensor} does not exist; the system has sensors 1..{system.n_y}")
     try:
-        sim = simulate_case(obs.system, faults, sigma=a.sigma, seed=a.seed, t_end=a.t_end,
-                            dt=obs.meta.get("dt"))
+        sim = simulate_case(system, faults, sigma=a.sigma, seed=a.seed, t_end=a.t_end, dt=dt)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    n = obs.system.n_y
+    n = system.n_y
     info = sys.stdout
     header, rows = ["t"] + [f"y{i}" for i in range(1, n + 1)], np.column_stack([sim["t"], sim["y"]])
     if str(a.output) == "-":           # to standard output, for a pipe: `simulate ... -o - | detect -`
@@ -619,7 +632,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--case", help="a Fig. 2 case: a, b, c, d or e")
     s.add_argument("--fault", action="append", default=[], help="kind=...,sensor=...,onset=...,magnitude=...")
     s.add_argument("-o", "--output", required=True, help="the CSV to write, or - for standard output")
-    s.add_argument("--model")
+    s.add_argument("--model", help="observer folder whose system and sample spacing to use (default: the "
+                   "observer the book build trained)")
+    s.add_argument("--system", help="a system of your own instead: path/to/file.py:Name or module:Name naming "
+                   "a kkl_fdi.systems.Declaration (sampled at the paper's spacing)")
     s.add_argument("--sigma", type=float, default=0.02, help="std of process and measurement noise")
     s.add_argument("--seed", type=int, default=0, help="noise seed and choice of initial condition")
     s.add_argument("--t-end", type=float, default=30.0)

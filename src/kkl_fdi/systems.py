@@ -201,15 +201,194 @@ def rossler(a: float = 0.2, b: float = 0.2, c: float = 5.7, measured=(1, 2), box
     return Rossler(a, b, c, measured=[m - 1 for m in measured], box=box, config=cfg)
 
 
+# ------------------------------------------------------------------------------------- declared systems
+#: The package's own systems, by name, as the references :func:`load_system` resolves: a system of the
+#: package and a user's own are found the same way.
+BUILTIN = {"kuramoto": "kkl_fdi.systems:kuramoto", "rossler": "kkl_fdi.systems:rossler"}
+#: Points of the box at which a declared f is checked before it is used (seeded; the corners too).
+CHECK_POINTS = 64
+
+
+class SystemFileError(ValueError):
+    """A system reference (``path/to/file.py:Name`` or ``module:Name``) that cannot be used: the message
+    names the file or module and the problem, in one line."""
+
+
+@dataclass
+class Declaration:
+    """A system declared outside the package (issue 27), the object a ``file.py:Name`` reference names.
+
+    ``f``: the vector field of book eq-system, ẋ = f(x), on a batch (..., n_x); one function for numpy
+    arrays and torch tensors (use operations both have, or take the array namespace as a second argument:
+    ``f(x, xp)`` gets ``numpy`` or ``torch``). ``n_x``: the state dimension. ``measured``: the 1-based
+    coordinates the sensors read, y = h(x) = x[measured]. ``box``: (lo, hi), the box [lo, hi]^n_x of
+    initial conditions. ``periodic``: True when every coordinate is a 2π-periodic angle and f is invariant
+    to a common shift of all of them (a phase network; the geometry-aware observer needs it), else False.
+    ``name``: a label for pages and files."""
+
+    f: object
+    n_x: int
+    measured: list
+    box: tuple = (-2.0, 2.0)
+    periodic: bool = False
+    name: str = "declared"
+
+
+class Declared(System):
+    """A :class:`System` from a :class:`Declaration`."""
+
+    def __init__(self, decl: Declaration, config: dict):
+        super().__init__(name=str(decl.name), n_x=int(decl.n_x), measured=tuple(int(m) - 1 for m in decl.measured),
+                         box=(float(decl.box[0]), float(decl.box[1])), phase_symmetric=bool(decl.periodic),
+                         config=config)
+        self._fn = decl.f
+        import inspect
+        try:
+            self._xp = len(inspect.signature(decl.f).parameters) >= 2
+        except (TypeError, ValueError):
+            self._xp = False
+
+    def f_torch(self, x):
+        import torch
+        return self._fn(x, torch) if self._xp else self._fn(x)
+
+    def f_numpy(self, x):
+        return self._fn(x, np) if self._xp else np.asarray(self._fn(x))
+
+
+def _split_ref(ref: str) -> tuple[str, str]:
+    ref = str(ref)
+    where, sep, name = ref.rpartition(":")
+    if not sep or not where or not name or not name.isidentifier():
+        raise SystemFileError(f"system {ref!r}: expected path/to/file.py:Name or module:Name")
+    return where, name
+
+
+def _source(ref: str):
+    """(the object ``ref`` names, the file it came from or None, the file's sha256 or None)."""
+    import hashlib
+    import importlib
+    import importlib.util
+    from pathlib import Path
+    where, name = _split_ref(ref)
+    if where.endswith(".py") or "/" in where or "\\" in where:
+        path = Path(where).expanduser()
+        if not path.is_file():
+            raise SystemFileError(f"system file {where}: does not exist")
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        spec = importlib.util.spec_from_file_location(f"kkl_fdi_declared_{digest[:12]}", path)
+        mod = importlib.util.module_from_spec(spec)
+        try:
+            spec.loader.exec_module(mod)
+        except Exception as e:          # the user's file: any error it raises is reported in one line
+            raise SystemFileError(f"system file {where}: importing it failed: {type(e).__name__}: {e}") from None
+        label, file = f"system file {where}", str(path.resolve())
+    else:
+        try:
+            mod = importlib.import_module(where)
+        except ImportError as e:
+            raise SystemFileError(f"system module {where}: cannot be imported: {e}") from None
+        label, file, digest = f"system module {where}", None, None
+    if not hasattr(mod, name):
+        have = sorted(k for k, v in vars(mod).items() if isinstance(v, (Declaration, System)) or
+                      (callable(v) and not k.startswith("_") and getattr(v, "__module__", None) == mod.__name__))
+        raise SystemFileError(f"{label}: has no {name!r}" + (f"; it has {', '.join(have)}" if have else ""))
+    return getattr(mod, name), label, file, digest
+
+
+def check_declaration(decl: Declaration, label: str) -> None:
+    """Refuse, naming ``label`` and the problem, a declaration that cannot be used: bad sizes, measured
+    coordinates out of range, an empty box, or an f that does not return finite float arrays of the state's
+    shape on the box (checked at :data:`CHECK_POINTS` points and the corners, in numpy and in torch)."""
+    try:
+        n = int(decl.n_x)
+    except (TypeError, ValueError):
+        raise SystemFileError(f"{label}: n_x must be an integer, got {decl.n_x!r}") from None
+    if n < 1:
+        raise SystemFileError(f"{label}: n_x must be at least 1, got {n}")
+    try:
+        meas = [int(m) for m in decl.measured]
+    except (TypeError, ValueError):
+        raise SystemFileError(f"{label}: measured must list 1-based coordinates, got {decl.measured!r}") from None
+    if not meas or any(m < 1 or m > n for m in meas) or len(set(meas)) != len(meas):
+        raise SystemFileError(f"{label}: measured must list distinct coordinates in 1..{n}, got {meas}")
+    try:
+        lo, hi = (float(v) for v in decl.box)
+    except (TypeError, ValueError):
+        raise SystemFileError(f"{label}: box must be (lo, hi), got {decl.box!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+        raise SystemFileError(f"{label}: the box [{lo}, {hi}] is empty")
+    if not callable(decl.f):
+        raise SystemFileError(f"{label}: f must be a function of the state, got {type(decl.f).__name__}")
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([rng.uniform(lo, hi, (CHECK_POINTS, n)), np.full((1, n), lo), np.full((1, n), hi)])
+    probe = Declared(decl, {})
+    import torch
+    for kind, call in (("numpy", lambda: probe.f_numpy(pts)),
+                       ("torch", lambda: probe.f_torch(torch.as_tensor(pts)).detach().cpu().numpy())):
+        try:
+            with np.errstate(all="ignore"):   # a non-finite value is reported below, not warned about
+                out = call()
+        except Exception as e:            # the user's f: report what it raised, in one line
+            raise SystemFileError(f"{label}: f fails on a {kind} batch of shape {pts.shape}: "
+                                  f"{type(e).__name__}: {e}") from None
+        out = np.asarray(out)
+        if out.shape != pts.shape:
+            raise SystemFileError(f"{label}: f returns shape {out.shape} on a {kind} batch of shape {pts.shape}; "
+                                  f"it must return the state's shape")
+        if not np.issubdtype(out.dtype, np.floating):
+            raise SystemFileError(f"{label}: f returns {out.dtype} on a {kind} batch; it must return floats")
+        if not np.isfinite(out).all():
+            bad = pts[~np.isfinite(out).all(-1)][0]
+            raise SystemFileError(f"{label}: f is not finite on the box, for example at "
+                                  f"x = {np.round(bad, 4).tolist()}")
+
+
+def load_system(ref: str, expect_sha256: str | None = None, **params) -> System:
+    """The system a reference names: ``path/to/file.py:Name`` or ``module:Name``, where ``Name`` is a
+    :class:`Declaration`, a :class:`System`, or a function that returns either (called with ``params``).
+    The package's own systems are found the same way (:data:`BUILTIN`). The system's ``config`` records
+    the reference, the parameters and, for a file, its sha256, so that :func:`make_system` rebuilds it
+    and refuses a file that has changed since (``expect_sha256``). Every problem is a
+    :class:`SystemFileError` naming the file and the problem, before any computation with the system."""
+    obj, label, file, digest = _source(ref)
+    if expect_sha256 and digest and digest != expect_sha256:
+        raise SystemFileError(f"{label}: has changed since this system was recorded (sha256 {digest[:12]}…, "
+                              f"recorded {expect_sha256[:12]}…); refit, or restore the file")
+    if callable(obj) and not isinstance(obj, (Declaration, System)):
+        try:
+            obj = obj(**params)
+        except (TypeError, ValueError) as e:
+            raise SystemFileError(f"{label}: {ref.rpartition(':')[2]}({', '.join(params)}) failed: {e}") from None
+    elif params:
+        raise SystemFileError(f"{label}: {ref.rpartition(':')[2]} takes no parameters, got {sorted(params)}")
+    if isinstance(obj, System):
+        if file and not obj.config.get("system"):    # a user's System object: recorded by its reference
+            obj.config = {"system": "declared", "ref": str(ref), "file": file, "sha256": digest}
+        return obj
+    if not isinstance(obj, Declaration):
+        raise SystemFileError(f"{label}: {ref.rpartition(':')[2]} is a {type(obj).__name__}, not a "
+                              "kkl_fdi.systems.Declaration, a System or a function that returns one")
+    check_declaration(obj, label)
+    cfg = {"system": "declared", "ref": str(ref), **({"params": params} if params else {})}
+    if file:
+        cfg.update(file=file, sha256=digest)
+    return Declared(obj, cfg)
+
+
 def make_system(config: dict) -> System:
-    """Rebuild a system from its recorded configuration (``system.config``)."""
+    """Rebuild a system from its recorded configuration (``system.config``): a system of the package by
+    name (:data:`BUILTIN`, through :func:`load_system`), or a declared one by its reference, refused when its
+    file has changed since it was recorded."""
     cfg = dict(config)
     kind = cfg.pop("system", None)
-    if kind == "kuramoto":
-        return kuramoto(**cfg)
-    if kind == "rossler":
-        return rossler(**cfg)
-    raise ValueError(f"system: unknown system {kind!r}; known: 'kuramoto', 'rossler'")
+    if kind in BUILTIN:
+        return load_system(BUILTIN[kind], **cfg)
+    if kind == "declared":
+        ref = cfg.get("file") and f"{cfg['file']}:{cfg['ref'].rpartition(':')[2]}" or cfg["ref"]
+        return load_system(ref, expect_sha256=cfg.get("sha256"), **cfg.get("params", {}))
+    raise ValueError(f"system: unknown system {kind!r}; known: {sorted(BUILTIN)} or a declared one "
+                     "(kkl_fdi.systems.load_system)")
 
 
 def from_parameters(system_config=None, form: str = "authors", n_nodes: int = 10, measured=None,
