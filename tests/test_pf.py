@@ -113,7 +113,7 @@ def test_the_particle_filter_refuses_bad_input_naming_the_parameter():
             particle_filter(s, t, y, **args)
     with pytest.raises(ValueError, match="system"):
         particle_filter(Linear(np.eye(2), periodic=[]), t, np.zeros((1, 10, 1)), 0.1, 0.1, 10)
-    with pytest.raises(ValueError, match="y: expected shape"):
+    with pytest.raises(ValueError, match="y: expected readings of shape"):
         particle_filter(s, t, y[:, :5], 0.02, 0.02, 10)
     bad = y.copy()
     bad[0, 3, 1] = np.nan

@@ -68,15 +68,8 @@ def step_jacobians(system, t, x, device=None) -> np.ndarray:
     import torch
 
     from .simulate import rk4_step
-    from .utils import default_device
-    t = np.asarray(t, dtype=np.float64)
-    x = np.asarray(x, dtype=np.float64)
-    if x.ndim != 3 or x.shape[1] != t.size or x.shape[2] != system.n_x:
-        raise ValueError(f"x: expected states of shape (B, {t.size}, {system.n_x}), got {x.shape}")
-    if t.size < 2 or not np.all(np.diff(t) > 0):
-        raise ValueError("t: needs at least two strictly increasing times")
-    if not np.isfinite(x).all():
-        raise ValueError("x: the trajectory holds non-finite states")
+    from .utils import checked_records, default_device
+    t, x = checked_records("x", x, t, system.n_x, "states", "the trajectory holds non-finite states")
     dev = default_device(device)
     B, T, n = x.shape
     dts = torch.as_tensor(np.diff(t), dtype=torch.float64, device=dev)          # (T − 1,)

@@ -81,15 +81,9 @@ def check_inputs(system, t, y, sigma_w: float, sigma_v: float, n_particles: int,
     if not _periodic(system).any():
         raise ValueError(f"system: {getattr(system, 'name', system)} declares no periodic coordinate; this is the "
                          "filter on the torus (for a system without angles, the UKF of kkl_fdi.ukf is the reference)")
-    t = np.asarray(t, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    if y.ndim != 3 or y.shape[1] != t.size or y.shape[2] != system.n_y:
-        raise ValueError(f"y: expected shape (records, {t.size}, {system.n_y}), got {y.shape}")
-    if t.size < 2 or not np.all(np.diff(t) > 0):
-        raise ValueError("t: need at least 2 strictly increasing times")
-    if not np.isfinite(y).all():
-        raise ValueError("y: every reading must be finite (the reference filter has no missing-reading rule)")
-    return t, y
+    from .utils import checked_records
+    return checked_records("y", y, t, system.n_y, "readings",
+                           "every reading must be finite (the reference filter has no missing-reading rule)")
 
 
 def particle_filter(system, t, y, sigma_w: float, sigma_v: float, n_particles: int = 20000, seed: int = 0,

@@ -57,3 +57,18 @@ def lindley(e: np.ndarray, g0) -> np.ndarray:
     with T_k = g0 + Σ_{m≤k} e_m, g_k = T_k − min(0, min_{j≤k} T_j)."""
     c = np.asarray(g0, dtype=np.float64) + np.cumsum(np.asarray(e, dtype=np.float64), axis=0)
     return c - np.minimum(0.0, np.minimum.accumulate(c, axis=0))
+
+
+def checked_records(name: str, a, t, width: int, what: str, not_finite: str):
+    """(t, a) as float64 after the checks of a batch of records ``a`` (B, T, ``width``) on the times ``t``
+    (T,): the shape (``what`` names the axes in the message), at least two strictly increasing times, and
+    finite values (``not_finite``: the message's reason). A ``ValueError`` names ``name`` or ``t``."""
+    t = np.asarray(t, dtype=np.float64)
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 3 or a.shape[1] != t.size or a.shape[2] != width:
+        raise ValueError(f"{name}: expected {what} of shape (B, {t.size}, {width}), got {a.shape}")
+    if t.size < 2 or not np.all(np.diff(t) > 0):
+        raise ValueError("t: need at least 2 strictly increasing times")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: {not_finite}")
+    return t, a
