@@ -182,10 +182,10 @@ def study(system, t, x, y, observers: dict, hybrid: dict, sigma_w: float, sigma_
     t0 = time.perf_counter()
     obs = window_gramian(system, t, x, spec.window, spec.every, device=device)
     keep = obs.t_end >= t_eval - 1e-9          # the bound on the state at each window's end (a filter's view)
-    bound = local_bound(obs, sigma_v, unmeasured(system), at="end")[:, keep]
+    un = unmeasured(system)
+    bound = local_bound(obs, sigma_v, un, at="end")[:, keep]
     diag["gramian_seconds"] = time.perf_counter() - t0
     say(f"observability Gramian: {diag['gramian_seconds']:.1f} s, {obs.samples} samples per window")
-    un = unmeasured(system)
     lo, hi = (float(v) for v in system.box)
     p0 = np.full(system.n_x, (hi - lo) ** 2 / 12.0)
     p0[list(system.measured)] = 1e6            # measured coordinates: a flat prior, the first reading sets them

@@ -78,14 +78,9 @@ def step_jacobians(system, t, x, device=None) -> np.ndarray:
     eye = torch.eye(n, dtype=torch.float64, device=dev)
     # every perturbed state in one batch: (2, n, B, T − 1, n)
     pert = xs[None, None] + torch.stack([eye, -eye])[:, :, None, None, :] * h.permute(2, 0, 1)[None, :, :, :, None]
-    out = _rk4_batch(system.f_torch, pert, dts, rk4_step)
+    out = rk4_step(system.f_torch, pert, dts[:, None])                          # dts broadcast over (T − 1, n)
     D = (out[0] - out[1]) / (2 * h.permute(2, 0, 1)[..., None])                  # (n, B, T − 1, n): column j
     return D.permute(1, 2, 3, 0).cpu().numpy()                                    # (B, T − 1, n, n): [.., i, j]
-
-
-def _rk4_batch(f, x, dts, rk4_step):
-    """RK4 steps of x (..., T − 1, n) with step dts (T − 1,) broadcast over the leading axes."""
-    return rk4_step(f, x, dts[:, None])
 
 
 def window_gramian(system, t, x, window: float = 1.0, every: int = 1, device=None) -> Observability:

@@ -385,7 +385,7 @@ def make_system(config: dict) -> System:
     if kind in BUILTIN:
         return load_system(BUILTIN[kind], **cfg)
     if kind == "declared":
-        ref = cfg.get("file") and f"{cfg['file']}:{cfg['ref'].rpartition(':')[2]}" or cfg["ref"]
+        ref = f"{cfg['file']}:{cfg['ref'].rpartition(':')[2]}" if cfg.get("file") else cfg["ref"]
         return load_system(ref, expect_sha256=cfg.get("sha256"), **cfg.get("params", {}))
     raise ValueError(f"system: unknown system {kind!r}; known: {sorted(BUILTIN)} or a declared one "
                      "(kkl_fdi.systems.load_system)")
