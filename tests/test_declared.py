@@ -102,3 +102,15 @@ def test_simulate_writes_a_faulty_record_of_a_declared_system_and_refuses_a_bad_
     assert main(["simulate", "--system", f"{p}:VDP", "--fault", "kind=bias,sensor=2,onset=1,magnitude=1",
                  "-o", str(tmp_path / "x.csv")]) == 2
     assert "sensors 1..1" in capsys.readouterr().err
+
+
+def test_simulate_refuses_a_trajectory_that_diverges_instead_of_writing_nans(tmp_path, capsys):
+    from kkl_fdi.cli import main
+    p = _write(tmp_path, VDP.replace("-x[..., 0] + (1 - x[..., 0] ** 2) * x[..., 1]", "-x[..., 0] ** 3"))
+    out = tmp_path / "o.csv"
+    assert main(["simulate", "--system", f"{p}:VDP", "--fault", "kind=bias,sensor=1,onset=1,magnitude=1",
+                 "--sigma", "1e6", "--t-end", "2", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "not finite" in err and "nothing written" in err and not out.exists()
+    assert main(["simulate", "--system", f"{tmp_path}:VDP", "--case", "a", "-o", str(out)]) == 2
+    assert "is a folder" in capsys.readouterr().err

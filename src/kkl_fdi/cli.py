@@ -569,6 +569,10 @@ def cmd_simulate(a) -> int:
         sim = simulate_case(system, faults, sigma=a.sigma, seed=a.seed, t_end=a.t_end, dt=dt)
     except ValueError as e:
         raise CLIError(str(e)) from None
+    if not np.isfinite(sim["y"]).all():      # a declared f can diverge: never write a record of NaNs as if fine
+        k = int(np.argmax(~np.isfinite(sim["y"]).all(-1)))
+        raise CLIError(f"simulate: the trajectory is not finite from t = {sim['t'][k]:.4g} s on (the system "
+                       f"diverged; try a smaller --sigma or --t-end, or check f); nothing written")
     n = system.n_y
     info = sys.stdout
     header, rows = ["t"] + [f"y{i}" for i in range(1, n + 1)], np.column_stack([sim["t"], sim["y"]])

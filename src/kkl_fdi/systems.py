@@ -274,7 +274,8 @@ def _source(ref: str):
     if where.endswith(".py") or "/" in where or "\\" in where:
         path = Path(where).expanduser()
         if not path.is_file():
-            raise SystemFileError(f"system file {where}: does not exist")
+            raise SystemFileError(f"system file {where}: " + ("is a folder, not a Python file" if path.is_dir()
+                                                               else "does not exist"))
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         spec = importlib.util.spec_from_file_location(f"kkl_fdi_declared_{digest[:12]}", path)
         mod = importlib.util.module_from_spec(spec)
