@@ -101,9 +101,11 @@ def test_tail_check_refuses_heavy_tails_and_added_up_excursions():
     white = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 0.0), 60)[:, 0])
     added = L.tail_check(L.block_maxima(_cusum_maxima(rng, 7200, 1.0, 1.0), 60)[:, 0])
     assert abs(white["xi"]) < 0.2 and not added["holds"] and added["xi"] > 0.6
-    for bad in (np.ones(3), np.zeros(50), np.r_[np.ones(9), np.nan]):
+    for bad in (np.ones(3), np.r_[np.ones(9), np.nan]):
         with pytest.raises(ValueError, match="^maxima:"):
             L.tail_check(bad)
+    flat = L.tail_check(np.zeros(50))          # a CUSUM that never rose: nothing to fit, and it does not hold
+    assert flat["degenerate"] and not flat["holds"]
 
 
 def test_drift_is_chosen_per_sensor_on_the_calibration_records():
@@ -121,6 +123,14 @@ def test_drift_is_chosen_per_sensor_on_the_calibration_records():
     assert ch["drift"] == [1.0, 3.0, 3.0] and ch["holds"] == [True, True, False]
     g = L.chosen_g(part, ch["index"])
     assert np.array_equal(g[..., 0], G[..., 0, 0]) and np.array_equal(g[..., 1], G[..., 1, 1])
+    # a CUSUM that never rises at the large drift (flat maxima): the last candidate whose maxima vary, not it
+    G2 = G.copy()
+    G2[:, :, 2, 1] = 0.0
+    ch = L.choose_drift({**part, "g_nu_max": G2}, spec)
+    assert ch["drift"][2] == 1.0 and not ch["holds"][2]
+    G2[:, :, 2, 0] = 0.0                      # and at none: refused, naming the sensor
+    with pytest.raises(ValueError, match="cusum_drifts: the CUSUM of sensor 3 never rises"):
+        L.choose_drift({**part, "g_nu_max": G2}, spec)
 
 
 def _decisions(rows):

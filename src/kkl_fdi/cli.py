@@ -5,6 +5,8 @@
     kkl-fdi detect - [--model DIR]                           a live stream on standard input
     kkl-fdi simulate --case a -o FILE.csv [--model DIR]      a Fig. 2 case as an input CSV
     kkl-fdi simulate --fault kind=bias,sensor=2,onset=5 -o FILE.csv
+    kkl-fdi fit path/to/file.py:Name -o DIR [--profile quick]  an observer, its thresholds and its daily
+                                                             calibration for a system of your own
     kkl-fdi info                                             where the artefacts are
 
 Input CSV: header ``t,y1,…,y{n_y}``, one row per sample, t strictly increasing with the spacing the
@@ -588,6 +590,52 @@ def cmd_simulate(a) -> int:
     return 0
 
 
+def _parse_set(items) -> dict:
+    """``--set STAGE.NAME=VALUE`` (the notebooks' parameter names, :data:`kkl_fdi.fit.STAGES`) as {stage: {name:
+    value}}; VALUE is read as JSON when it parses (numbers, lists, true), else kept as text."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        stage, dot, name = key.strip().rpartition(".")
+        if not sep or not dot or not stage or not name:
+            raise CLIError(f"--set: expected STAGE.NAME=VALUE (for example 03_observer.epochs=20), got {item!r}")
+        try:
+            v = json.loads(value)
+        except ValueError:
+            v = value
+        out.setdefault(stage, {})[name] = v
+    return out
+
+
+#: ``fit``'s parameter names and the flags that set them (:func:`_flagged`'s rule for ``fit``).
+FIT_FLAGS = {"out": "-o", "profile": "--profile", "sigma": "--sigma", "set": "--set", "system": "SYSTEM"}
+
+
+def cmd_fit(a) -> int:
+    from .fit import FitError, fit, partial_dir
+    from .systems import SystemFileError
+    overrides = _parse_set(a.set)
+
+    def log(line):
+        print(line, file=sys.stderr, flush=True)
+    try:
+        record = fit(a.system, a.output, profile=a.profile, overrides=overrides, sigma=a.sigma, log=log,
+                     progress=a.progress, keep_work=a.keep_work)
+    except SystemFileError as e:
+        raise CLIError(str(e)) from None
+    except FitError as e:
+        name, sep, rest = str(e).partition(":")
+        raise CLIError(f"{FIT_FLAGS.get(name, name)}:{rest}" if sep else str(e)) from None
+    except KeyboardInterrupt:
+        print(f"kkl-fdi: fit interrupted; {a.output} was not written. Run the same command again to resume from "
+              f"{partial_dir(a.output)}", file=sys.stderr)
+        return 130
+    print(json.dumps({"model": str(a.output), "variant": record["variant"], "profile": record["profile"],
+                      "warnings": record["warnings"], "thresholds": record["thresholds"],
+                      "seconds": round(record["seconds"]["total"], 1)}))
+    return 0
+
+
 def cmd_info(a) -> int:
     from .artifacts import MissingArtifactError, artifacts_dir
     from .layout import default_variant
@@ -644,6 +692,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="noise seed and choice of initial condition")
     s.add_argument("--t-end", type=float, default=30.0)
     s.set_defaults(fn=cmd_simulate)
+    f = sub.add_parser("fit", help="train an observer for a system and calibrate its thresholds, into a folder "
+                       "that detect --model reads")
+    f.add_argument("system", help="path/to/file.py:Name or module:Name naming a kkl_fdi.systems.Declaration "
+                   "(or kuramoto, rossler)")
+    f.add_argument("-o", "--output", required=True, type=Path, help="the observer folder to create (must not "
+                   "exist; the work goes to DIR.partial, from which an interrupted fit resumes)")
+    f.add_argument("--profile", default="paper", help="paper (the book's parameters, scaled by the state's "
+                   "dimension; default) or quick (a small run of a few minutes, for trying things out)")
+    f.add_argument("--sigma", type=float, help="the noise level of your sensors and process (std), for the "
+                   "data, the calibrations and the long records (default 0.02, the paper's)")
+    f.add_argument("--set", action="append", default=[], metavar="STAGE.NAME=VALUE", help="any parameter of a "
+                   "stage by the notebook's name, e.g. 03_observer.epochs=20 or 02_data.n_train=30")
+    f.add_argument("--progress", action="store_true", help="the training's progress bar")
+    f.add_argument("--keep-work", action="store_true", help="keep DIR.partial (datasets, long records) after success")
+    f.set_defaults(fn=cmd_fit)
     i = sub.add_parser("info", help="where artefacts live and which observer is the default")
     i.add_argument("--artifacts")
     i.set_defaults(fn=cmd_info)

@@ -83,14 +83,17 @@ def tail_check(maxima: np.ndarray) -> dict:
     2001, ch. 3): its shape ξ = 0 is the Gumbel law, ξ < 0 a bounded tail, ξ > 0 a heavy (Fréchet) tail,
     whose rare levels lie far above the Gumbel extrapolation. A CUSUM whose drift lies below the
     residual's slow local excursions adds them up for minutes, and its maxima are heavy-tailed. Holds
-    when the fitted ξ ≤ 0."""
+    when the fitted ξ ≤ 0. Maxima that never vary (a CUSUM whose drift is so large that it never rises on
+    the calibration records) leave nothing to fit: they do not hold, marked ``degenerate``."""
     from scipy.stats import genextreme, gumbel_r
     m = np.asarray(maxima, dtype=np.float64)
     if m.size < 5:
         raise ValueError(f"maxima: need at least 5 block maxima for a fit, got {m.size}")
-    if not np.all(np.isfinite(m)) or np.ptp(m) == 0:
-        raise ValueError(f"maxima: need finite block maxima that vary for a tail fit, got {m.size} from "
-                         f"{m.min()} to {m.max()}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"maxima: need finite block maxima for a tail fit, got {m.size} from {m.min()} to {m.max()}")
+    if np.ptp(m) == 0:
+        return {"xi": float("nan"), "loc": float(m[0]), "scale": 0.0, "blocks": int(m.size), "largest": float(m[0]),
+                "holds": False, "degenerate": True}
     loc, scale = gumbel_r.fit(m)
     c, loc, scale = genextreme.fit(m, 0.0, loc=loc, scale=scale)
     xi = float(-c)                                      # scipy's shape c is −ξ
@@ -102,8 +105,9 @@ def choose_drift(part: dict, spec: LongRunSpec) -> dict:
     """The long-run CUSUM's drift ν_i per sensor, from the calibration records only: the smallest candidate
     of ``spec.cusum_drifts`` whose maxima of g_i over blocks of ``spec.tail_s`` seconds (the residual's slow
     excursions last minutes) pass :func:`tail_check` (the light tail that the Gumbel extrapolation to a day
-    assumes). A sensor where none passes takes the largest, marked
-    ``holds = False``. A smaller ν detects a smaller mean shift of r_i sooner (Page's CUSUM, ν half the
+    assumes). A sensor where none passes takes the largest whose maxima vary, marked
+    ``holds = False`` (a ValueError naming the sensor when the maxima vary at no candidate).
+    A smaller ν detects a smaller mean shift of r_i sooner (Page's CUSUM, ν half the
     shift it is tuned for; Basseville & Nikiforov 1993, §2.2); a ν below the residual's slow local
     excursions makes g_i add them up for minutes. Returns {'drift': [ν_i], 'index': [j_i], 'holds': [bool],
     'checks': [[tail_check per candidate] per sensor]}."""
@@ -114,7 +118,11 @@ def choose_drift(part: dict, spec: LongRunSpec) -> dict:
     for i in range(G.shape[2]):
         ci = [tail_check(block_maxima(G[:, :, i, j:j + 1], n_g)[:, 0]) for j in range(len(nus))]
         checks.append(ci)
-        index.append(next((j for j, c in enumerate(ci) if c["holds"]), len(nus) - 1))
+        varying = [j for j, c in enumerate(ci) if not c.get("degenerate")]
+        if not varying:
+            raise ValueError(f"cusum_drifts: the CUSUM of sensor {i + 1} never rises on the calibration records at "
+                             f"any drift of {nus}; its standardisation does not fit them")
+        index.append(next((j for j, c in enumerate(ci) if c["holds"]), varying[-1]))
     return {"drift": [float(nus[j]) for j in index], "index": index, "checks": checks,
             "holds": [bool(checks[i][j]["holds"]) for i, j in enumerate(index)]}
 
