@@ -35,6 +35,7 @@ parts:
           - file: notebooks/12_estimation
       - file: book/systems
         sections:
+          - file: notebooks/13_own_system
           - file: notebooks/sys_kuramoto6_01_model
           - file: notebooks/sys_kuramoto6_02_data
           - file: notebooks/sys_kuramoto6_03_observer

@@ -48,7 +48,7 @@ def test_settings_scale_with_the_state_and_take_profile_sigma_and_overrides():
     big = Declared(Declaration(f=lambda x: -x, n_x=20, measured=[1]), {})
     assert F.settings(big)["02_data"]["n_train"] == 100 and F.settings(big)["03_observer"]["hidden"] == 500
     q = F.settings(small, "quick", {"03_observer": {"epochs": 3}}, sigma=0.05)
-    assert q["03_observer"]["epochs"] == 3 and q["02_data"]["n_samples"] == F.QUICK["02_data"]["n_samples"]
+    assert q["03_observer"]["epochs"] == 3 and q["02_data"]["n_test"] == F.QUICK["02_data"]["n_test"]
     assert {q[st][k] for st, k in F.SIGMA_KEYS} == {0.05}
 
 
@@ -150,14 +150,15 @@ def test_an_interrupted_fit_leaves_no_observer_and_resumes(tmp_path, capsys, mon
     def interrupted(*a, **k):
         raise KeyboardInterrupt
     monkeypatch.setattr(calibration, "daily", interrupted)
-    assert _fit(src, out) == 130
+    fast = ["--set", "03_observer.epochs=5"]
+    assert _fit(src, out, *fast) == 130
     assert "resume" in capsys.readouterr().err
     assert not out.exists() and F.partial_dir(out).exists()      # nothing detect could take for complete
     with pytest.raises(ValueError, match="holds no observer"):
         from kkl_fdi.fdi import Detector
         Detector.from_saved(out)
     monkeypatch.undo()
-    assert _fit(src, out) == 0
+    assert _fit(src, out, *fast) == 0
     err = capsys.readouterr().err
     assert "(resuming)" in err and err.count("loaded in") == 2      # the datasets and the observer, not redone
     assert F.load_record(out)["resumed"] and not F.partial_dir(out).exists()

@@ -78,7 +78,7 @@ class RunFileError(ValueError):
 class Job:
     name: str                       # unique; a notebook job's name is its page name
     kind: str                       # notebook | setup | data | train | train_bank | bench_calib | bench_chunk
-    #                                 | bench_gather | long_part | long_gather | limit
+    #                                 | bench_gather | long_part | long_gather | limit | estimation | fit
     chain: str                      # "main" or the name of a further system
     artifacts: str                  # the chain's artefact folder, relative to the repository
     params: dict                    # papermill parameters (notebook) or the job's own arguments
@@ -225,6 +225,8 @@ def job_table(profile=None) -> dict:
     if hybrid:
         for job, where in estimation_jobs(ART, prof, slow.writes if slow else []):
             add(job, where)
+    for job, where in own_jobs(ART, prof):
+        add(job, where)
     for k, ch in enumerate(_read_runs("systems.yml")):
         where = f"systems.yml entry {k + 1} ({ch['name']})"
         nbs = ch.get("notebooks")
@@ -493,6 +495,29 @@ def estimation_jobs(A: str, prof: dict, slow=()):
               params=_merge(prof, "12_estimation", {}), title=None, reads=reads + files, writes=[]), where
 
 
+def own_jobs(A: str, prof: dict):
+    """The page "Your own system" (notebook 13): one job runs ``kkl-fdi fit`` (:func:`kkl_fdi.fit.fit`) on the
+    page's system, a system declared in a file the way a user declares theirs, with the page's profile and its
+    ``fit_set`` overrides; then the page reads the observer folder it made. The declaring file is an input of
+    the job (the fit names it by a reference, not by an import)."""
+    from kkl_fdi import layout as L
+    from kkl_fdi.systems import _split_ref
+    where = "13_own_system"
+    p13 = {**notebook_parameters("13_own_system"), **_merge(prof, "13_own_system", {})}
+    mod, _ = _split_ref(p13["system"])
+    src = Path(mod) if mod.endswith(".py") else Path("src") / (mod.replace(".", "/") + ".py")
+    if not (ROOT / src).is_file():
+        raise RunFileError(f"{where}: system {p13['system']!r}: {src} is not a file of the repository")
+    d = L.own_dir(p13["name"], Path(A))
+    files = [str(d / f) for f in L.OBSERVER_FILES + L.FIT_FILES]
+    yield Job(name=f"fit_{p13['name']}", kind="fit", chain="main", artifacts=A,
+              params={"system": p13["system"], "name": p13["name"], "profile": p13["profile"],
+                      "overrides": p13["fit_set"] or {}},
+              reads=[str(src)], writes=files), where
+    yield Job(name="13_own_system", kind="notebook", chain="main", artifacts=A, notebook="13_own_system",
+              params=_merge(prof, "13_own_system", {}), title=None, reads=[str(src)] + files, writes=[]), where
+
+
 @functools.cache
 def keys() -> dict:
     """The parameters that decide each kind of job, by name, from the library and the book's recipes:
@@ -622,6 +647,8 @@ def estimate_seconds(job: Job) -> float:
         return 3 + 1e-5 * job.records
     if job.kind == "limit":
         return 10 + 3 * p["n_twins"]
+    if job.kind == "fit":                  # the Van der Pol oscillator at paper scale: 37 s
+        return 40
     if job.kind == "estimation":           # records = records × particles: the particle filters (N and 2N)
         return 5 + 0.027 * job.records
     if job.kind == "long_gather":

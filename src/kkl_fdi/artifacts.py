@@ -131,11 +131,27 @@ def obtain(what: str, expected: dict, found, load, compute, maker: str | None = 
         found = found()
     if same_config(expected, found):
         return load()
-    if build_mode():
+    if build_mode() and not _JOB_COMPUTES:
         why = "missing" if found is None else "made with other settings: " + "; ".join(
             config_differences(expected, found))
         raise MissingArtifactError(f"{what}: {why}; in the book's workflow {maker or MAKERS.get(what, what)} makes it")
     return compute()
+
+
+_JOB_COMPUTES = False
+
+
+@contextlib.contextmanager
+def job_computes():
+    """Within this block, :func:`obtain` computes what is missing even inside the book's workflow: for a job
+    that runs a whole chain itself (the ``fit`` job of the page "Your own system", :func:`kkl_fdi.fit.fit`),
+    where nothing upstream makes the chain's artefacts."""
+    global _JOB_COMPUTES
+    old, _JOB_COMPUTES = _JOB_COMPUTES, True
+    try:
+        yield
+    finally:
+        _JOB_COMPUTES = old
 
 
 @contextlib.contextmanager

@@ -57,10 +57,11 @@ PAPER = {
 #: (stage, parameter): (per state coordinate, at least): the paper's values for its 10 states, scaled.
 PER_STATE = {("02_data", "n_train"): (5, 10), ("02_data", "n_val"): (1, 2), ("03_observer", "hidden"): (25, 64)}
 
-#: The quick profile: what it changes from the paper's parameters (the sample spacing stays 7.5 ms).
+#: The quick profile: what it changes from the paper's parameters. The training keeps the paper's epochs on
+#: fewer records (fewer steps: on the Van der Pol oscillator 10 epochs left the unmeasured state's RMSE at about
+#: 1.3 against 0.1 with 40); fewer test records, calibration seeds and long-run hours.
 QUICK = {
-    "02_data": {"n_train": 6, "n_val": 2, "n_test": 20, "t_end": 12.0, "n_samples": 1600},
-    "03_observer": {"epochs": 10, "hidden": 64, "layers": 2, "pde_batch": 64},
+    "02_data": {"n_train": 6, "n_val": 2, "n_test": 20},
     "04_bounds": {"n_lip": 300, "eval_seeds": [11], "calib_seeds": [5, 6]},
     "05_isolation": {"calib_seeds": [21, 22], "eval_seeds": [31]},
     "10_long_horizon": {"hours_calib": 0.25, "hours_eval": 0.5, "record_hours": 0.25, "calib_record_hours": 0.25},
@@ -344,6 +345,114 @@ def fit(system, out, profile: str = "paper", overrides: dict | None = None, sigm
         shutil.rmtree(work, ignore_errors=True)
     log(f"fit: done in {record['seconds']['total']:.0f} s: {out} (kkl-fdi detect FILE.csv --model {out})")
     return record
+
+
+#: The page "Your own system" and :func:`assess`: fault records start from Latin-hypercube points of seeds
+#: offset by this (away from the fit's datasets, seeds 1–3, and the long records), and fault-free ones by
+#: this plus 500.
+ASSESS_SEED_OFFSET = 90_000
+
+
+def assess(model_dir, records: int = 20, seeds: int = 10, kinds=("bias", "sigmoid", "failure"),
+           magnitude: float = 0.5, onset=(10.0, 20.0), t_end: float = 30.0, t_eval: float = 2.0,
+           methods=("paper", "cusum-r"), sigma: float | None = None, sigmoid_rate: float = 2.0) -> dict:
+    """What a fitted observer (:func:`fit`) gives on records it has never seen, at its noise level ``sigma``
+    (default: the fit's):
+
+    * ``estimation``: the error of the unmeasured coordinates (on the circle for a phase network) over
+      ``records`` fault-free noisy records of ``t_end`` s, from ``t_eval`` s on: median, RMSE and 95th
+      percentile of |x̂_j − x_j|, and the share of samples more than 1 unit off;
+    * ``benchmark``: for each fault kind of ``kinds`` on each sensor, ``seeds`` records with the fault of
+      ``magnitude`` starting at a time drawn in ``onset`` (a sigmoid of steepness ``sigmoid_rate``, the book's
+      benchmark's), and 2·``seeds`` fault-free records, decided by
+      ``kkl-fdi detect``'s detector (:meth:`kkl_fdi.fdi.Detector.from_saved`) with each method of
+      ``methods`` at its default daily calibration: per kind and method, the share detected after the onset,
+      the share whose first isolated sensor is the faulty one, the median delay, and the share of fault-free
+      records with an alarm (rows of dictionaries);
+    * ``case``: the first bias record (sensor 1) as the default method decides it, for a figure.
+    """
+    from .data import lhs
+    from .fdi import Detector
+    from .observer import KKLObserver
+    from .scenario import simulate_batch
+    from .utils import wrap
+    rec = load_record(model_dir)
+    if rec is None:
+        raise FitError(f"model_dir: {model_dir} holds no fit.json; assess reads what kkl-fdi fit made")
+    obs = KKLObserver.load(model_dir)
+    system = obs.system
+    sigma = float(rec["settings"]["02_data"]["sigma"] if sigma is None else sigma)
+    dt = float(obs.meta["dt"])
+    t = dt * np.arange(int(round(t_end / dt)) + 1)
+    n_y, n_x = system.n_y, system.n_x
+
+    def batch(n, base, faults=None):
+        x0 = lhs(n, system.box, n_x, base)
+        rng = np.random.default_rng(base)
+        w, v = rng.standard_normal((n, t.size - 1, n_x)), rng.standard_normal((n, t.size, n_y))
+        return simulate_batch(system, x0, t, sigma, w, v, faults)
+
+    # the estimation error on fault-free records
+    free = batch(records, ASSESS_SEED_OFFSET + 500)
+    est = obs.estimate(t, free["y"])
+    un = [j for j in range(n_x) if j not in system.measured]
+    m = t >= t_eval
+    e = est.x_hat[:, m][..., un] - free["x"][:, m][..., un]
+    e = np.abs(wrap(e) if system.phase_symmetric else e)
+    estimation = {"records": int(records), "t_eval": float(t_eval), "coordinates": [j + 1 for j in un],
+                  "median": float(np.median(e)), "rmse": float(np.sqrt(np.mean(e ** 2))),
+                  "p95": float(np.percentile(e, 95)), "over_1": float(np.mean(e > 1.0)),
+                  "per_coordinate_rmse": np.sqrt(np.mean(e ** 2, axis=(0, 1))).tolist()}
+    # the benchmark: faulty records of each kind and sensor, and fault-free ones
+    rng = np.random.default_rng(ASSESS_SEED_OFFSET)
+    cells = [(k, i) for k in kinds for i in range(1, n_y + 1)]
+    faults = [[{"kind": k, "sensor": i, "onset": float(rng.uniform(*onset)),
+                "magnitude": 0.0 if k == "failure" else float(magnitude),
+                **({"rate": float(sigmoid_rate)} if k == "sigmoid" else {})}] for k, i in cells for _ in range(seeds)]
+    faulty = batch(len(faults), ASSESS_SEED_OFFSET + 1, faults)
+    clean = batch(2 * seeds, ASSESS_SEED_OFFSET + 2)
+    rows, case = [], None
+    for method in methods:
+        det = Detector.from_saved(model_dir, method=method, obs=obs)
+        fa = [det.run(t, clean["y"][b]).detection_time is not None for b in range(2 * seeds)]
+        by_kind = {}
+        for b, fl in enumerate(faults):
+            f = fl[0]
+            res = det.run(t, faulty["y"][b])
+            d = res.detection_time
+            hit = d is not None and d >= f["onset"]
+            iso = res.isolation_times
+            first = min(iso, key=iso.get) if iso else None
+            by_kind.setdefault(f["kind"], []).append((hit, hit and first == f["sensor"],
+                                                      d - f["onset"] if hit else None))
+            if case is None and method == methods[0] and f["kind"] == "bias":
+                case = {"t": t, "y": faulty["y"][b], "y_hat": res.y_hat, "r": res.r, "tau": np.asarray(res.tau),
+                        "fault": f, "detected_at": d, "isolated": {int(k): float(v) for k, v in iso.items()},
+                        "method": method}
+        for kind, v in by_kind.items():
+            delays = [x[2] for x in v if x[2] is not None]
+            rows.append({"method": method, "kind": kind, "records": len(v),
+                         "detected": float(np.mean([x[0] for x in v])),
+                         "isolated": float(np.mean([x[1] for x in v])),
+                         "median_delay_s": float(np.median(delays)) if delays else float("nan"),
+                         "false_alarms": float(np.mean(fa)), "fault_free_records": len(fa)})
+    return {"estimation": estimation, "benchmark": rows, "case": case, "sigma": sigma,
+            "magnitude": float(magnitude), "seeds": int(seeds), "kinds": list(kinds), "onset": list(onset),
+            "t_end": float(t_end)}
+
+
+def system_source(ref: str) -> str:
+    """The text of the file that declares the system ``ref`` (``path/to/file.py:Name`` or ``module:Name``)."""
+    import importlib.util
+
+    from .systems import BUILTIN, SystemFileError, _split_ref
+    where, _ = _split_ref(BUILTIN.get(ref, ref))
+    if where.endswith(".py") or "/" in where:
+        return Path(where).expanduser().read_text()
+    spec = importlib.util.find_spec(where)
+    if spec is None or not spec.origin:
+        raise SystemFileError(f"system module {where}: cannot be found")
+    return Path(spec.origin).read_text()
 
 
 def _cpu() -> str:

@@ -15,6 +15,9 @@ Layout under :func:`kkl_fdi.artifacts.artifacts_dir` (``root``)::
     longrun/<part>.npz|.json          the long fault-free records (calib, eval) (notebook 10)
     longrun/summary.json, cost.csv.gz the long-run study's summary and its cost on benchmark records
     limit/limit.npz|.json             the limit study                         (notebook 11)
+    estimation/estimation.npz|.json   the estimation study                    (notebook 12)
+    own/<name>/                       an observer folder made by ``kkl-fdi fit`` (fit.json beside its
+                                      thresholds), the page "Your own system"  (notebook 13)
 
 A saved observer is a folder that the library reads on its own (``kkl-fdi detect --model DIR``): nothing
 here depends on the book.
@@ -201,3 +204,13 @@ def estimation_paths(root=None) -> tuple[Path, Path]:
     the estimation study of notebook 12 (:mod:`kkl_fdi.estimation`)."""
     d = _base(root) / "estimation"
     return d / "estimation.npz", d / "estimation.json"
+
+
+def own_dir(name: str, root=None) -> Path:
+    """``own/<name>``: the observer folder that :func:`kkl_fdi.fit.fit` makes for the page "Your own system"
+    (notebook 13), a saved observer with its thresholds and ``fit.json``."""
+    return _base(root) / "own" / name
+
+
+#: The files of an observer folder that :func:`kkl_fdi.fit.fit` makes (besides the observer's own).
+FIT_FILES = ("fit.json", "thresholds_detection.json", "thresholds_isolation.json", "thresholds_daily.json")

@@ -228,10 +228,27 @@ def run_estimation(job: J.Job, log) -> None:
                    **pipeline.estimation_inputs(A))
 
 
+def run_fit(job: J.Job, log) -> None:
+    """``kkl-fdi fit`` for the page "Your own system" (:func:`kkl_fdi.fit.fit`), into ``own/<name>``: the job owns
+    that folder, so an older one (a rerun) is removed first; the fit computes its whole chain itself."""
+    import shutil
+
+    from kkl_fdi import fit as F
+    from kkl_fdi import layout
+    from kkl_fdi.artifacts import job_computes
+    out = layout.own_dir(job.params["name"], ROOT / job.artifacts)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for d in (out, F.partial_dir(out)):
+        shutil.rmtree(d, ignore_errors=True)
+    with job_computes():
+        F.fit(job.params["system"], out, profile=job.params["profile"], overrides=job.params["overrides"],
+              log=lambda s: print(s, file=log, flush=True))
+
+
 RUN = {"notebook": run_notebook, "setup": run_setup, "data": run_data, "train": run_train, "train_bank": run_train_bank,
        "bench_calib": run_bench_calib, "bench_chunk": run_bench_chunk, "bench_gather": run_bench_gather,
        "long_part": run_long_part, "long_gather": run_long_gather, "limit": run_limit,
-       "estimation": run_estimation}
+       "estimation": run_estimation, "fit": run_fit}
 
 
 def main(argv=None) -> int:

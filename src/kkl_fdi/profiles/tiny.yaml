@@ -69,3 +69,13 @@
   records: 2
   particles: 50
   every: 20
+13_own_system:
+  profile: quick
+  fit_set:
+    03_observer: {epochs: 3, hidden: 32, layers: 2, pde_batch: 64}
+    02_data: {n_train: 3, n_test: 6, t_end: 8.0, n_samples: 1067}
+    04_bounds: {n_lip: 50}
+    10_long_horizon: {hours_calib: 0.04, hours_eval: 0.04, record_hours: 0.02, calib_record_hours: 0.02,
+                      block_s: 20.0, tail_s: 10.0}
+  records: 4
+  seeds: 2
