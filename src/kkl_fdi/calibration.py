@@ -183,13 +183,30 @@ FIT_METHOD_RULE = ("kkl-fdi fit runs no fault benchmark to rank the methods, so 
                    "paper's rule (τ_i, r_Δ) at its daily calibration; --method cusum-r takes the CUSUM's")
 
 
-def daily(obs, obs_dir, root, spec, cusum: dict, progress=None) -> dict:
+def start_maxima(obs, cusum: dict, starts, t_start: float) -> np.ndarray:
+    """The largest CUSUM statistic g_i from ``t_start`` on, per record of ``starts`` (datasets of fault-free
+    noisy records, each a start of the observer from a point of the box): (records, n_y), as
+    :func:`kkl_fdi.longrun.start_maxima` measures it on the benchmark's calibration records in the book."""
+    from .benchmark.rules import cusum as cusum_statistic
+    out = []
+    for ds in starts:
+        t = np.asarray(ds.t)
+        k = int(np.argmax(t >= t_start - 1e-12))
+        g = cusum_statistic(residuals(obs, t, ds.y), cusum["mu"], cusum["sd"], np.asarray(cusum["drift"], float), k)
+        out.append(g[:, k:].max(axis=1))
+    return np.concatenate(out)
+
+
+def daily(obs, obs_dir, root, spec, cusum: dict, progress=None, starts=None) -> dict:
     """The long-run calibration of an observer outside the book's build (``kkl-fdi fit``): the fault-free
     records of ``spec`` (:class:`kkl_fdi.longrun.LongRunSpec`) run through the observer with the CUSUM
     standardisation ``cusum`` (:func:`cusum_standardisation`), saved under ``root/longrun`` (a part saved for
     these settings and weights is reused, so an interrupted fit resumes), calibrated per target and validated
     on the independent records (:func:`kkl_fdi.longrun.summarize`), and saved as ``thresholds_daily.json``
-    beside the observer. The 30-s thresholds must be saved first. Returns the summary."""
+    beside the observer. The 30-s thresholds must be saved first. With ``starts`` (datasets of fault-free
+    records from the box), each h_i of the CUSUM is raised to at least its largest g_i over them
+    (:func:`start_maxima`, :func:`kkl_fdi.longrun.with_start`): a start of the observer is a transient that
+    hours of operation visit once, and the book's build corrects for it the same way. Returns the summary."""
     from .longrun import PARTS, load_part, part_stem, run_parts, save_part, summarize
     from .thresholds import daily_values, short_thresholds
     cfg = obs.config()
@@ -209,6 +226,10 @@ def daily(obs, obs_dir, root, spec, cusum: dict, progress=None) -> dict:
             save_part(part, part_stem(root, name), spec, cfg)
             parts[name] = load_part(part_stem(root, name), spec, cfg)
     summ = summarize(parts["calib"], parts["eval"], spec, short_thresholds(obs_dir))
+    if starts is not None and "cusum" in summ:
+        from .longrun import with_start
+        summ["cusum"] = with_start(summ["cusum"], start_maxima(obs, summ["cusum"]["settings"], starts, spec.t_start),
+                                   parts["eval"])
     summ["method"] = {"default": "paper", "rule": FIT_METHOD_RULE}
     summ["spec"], summ["observer"] = spec.to_dict(), cfg
     save_thresholds(obs_dir, "daily", daily_values(summ), {"observer": cfg, "spec": spec.to_dict()})

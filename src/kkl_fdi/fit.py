@@ -267,6 +267,7 @@ def fit(system, out, profile: str = "paper", overrides: dict | None = None, sigm
     from .artifacts import atomic_write_json
     from .calibration import calibrate_observer, cusum_standardisation, daily
     from .design import ObserverDesign, variants_for
+    from .fdi import noisy_twins
     from .layout import observer_dir
     from .longrun import LongRunSpec
     out = Path(out)
@@ -325,7 +326,8 @@ def fit(system, out, profile: str = "paper", overrides: dict | None = None, sigm
     t0 = stage(6, "10_long_horizon", f"daily calibration on {spec.hours_calib:g} h, validated on {spec.hours_eval:g} h "
                "of fault-free records")
     cus = cusum_standardisation(obs, spec)
-    summ = daily(obs, obs_dir, work, spec, cus)
+    starts = noisy_twins(system, design, sets["test"], i["calib_seeds"], spec.sigma)   # starts from the box
+    summ = daily(obs, obs_dir, work, spec, cus, starts=starts)
     seconds["10_long_horizon"] = time.perf_counter() - t0
     key = summ["default"]
     val = summ["validation"][key]["any"]

@@ -99,7 +99,8 @@ def target_key(per_day: float) -> str:
 def daily_values(summary: dict) -> dict:
     """What ``thresholds_daily.json`` keeps, from the long-run study's summary
     (:func:`kkl_fdi.longrun.summarize`): each calibration's τ_i, r_Δ, target and measured rate, the CUSUM's
-    settings and thresholds h_i, and the default method."""
+    settings and thresholds h_i (with the daily fit's and the starts' beside them, when the starts raised
+    them: :func:`kkl_fdi.longrun.with_start`), and the default method."""
     out = {}
     for k, c in summary["calibration"]["calibrations"].items():
         v = summary["validation"][k]["any"]
@@ -113,6 +114,7 @@ def daily_values(summary: dict) -> dict:
                         "variant": summary.get("observer", {}).get("variant"),
                         "t_start": summary.get("spec", {}).get("t_start", 1.0), "calibrations": {
             k: {"false_alarms_per_day": c["false_alarms_per_day"], "h": c["h"],
+                **{e: c[e] for e in ("h_daily", "h_start") if e in c},
                 "measured_per_day": cu["validation"][k]["per_day"],
                 "measured_per_day_95ci": cu["validation"][k]["per_day_95ci"],
                 "validation_hours": cu["validation"][k]["hours"]} for k, c in cu["calibration"].items()}}
