@@ -222,3 +222,18 @@ def test_the_fit_calibration_reproduces_the_books_thresholds(tiny_book, tmp_path
                     np.testing.assert_allclose(mine["values"][k], val, rtol=1e-9, err_msg=f"{v} {section} {k}")
                 else:
                     assert mine["values"][k] == val, (v, section, k)
+
+
+def test_the_readme_example_runs(tmp_path, monkeypatch):
+    """The README's section on kkl-fdi fit: its declaration file and its Python example, as written there."""
+    import re
+    import subprocess
+    text = (ROOT / "README.md").read_text()
+    sec = text[text.index("## `kkl-fdi fit`"):]
+    decl, example = re.findall(r"```python\n(.*?)```", sec, re.S)[:2]
+    (tmp_path / "vdp.py").write_text(decl)
+    (tmp_path / "example.py").write_text(example)
+    p = subprocess.run([sys.executable, "example.py"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert float(p.stdout.strip().splitlines()[-1]) >= 10.0          # detected at or after the bias's onset
+    assert (tmp_path / "vdp" / "fit.json").exists()
