@@ -93,6 +93,11 @@ def test_fit_then_detect_a_fault_and_refuse_the_observer_once_its_file_changes(t
     capsys.readouterr()
     assert main(["detect", str(csv), "--model", str(out), "-o", str(res)]) == 0
     assert json.loads(capsys.readouterr().out)["detected_at"] is None
+    # a warning saved by the fit is repeated by every detect on the observer
+    rec = json.loads((out / F.FIT_RECORD).read_text())
+    (out / F.FIT_RECORD).write_text(json.dumps({**rec, "warnings": ["injectivity: a test warning"]}))
+    assert main(["detect", str(csv), "--model", str(out), "-o", str(res)]) == 0
+    assert "warning: the fit of this observer found: injectivity: a test warning" in capsys.readouterr().err
     # the system's file changes: the observer is refused
     src.write_text(OSC.replace("-0.5 *", "-0.6 *"))
     assert main(["detect", str(csv), "--model", str(out), "-o", str(tmp_path / "r2.csv")]) == 2
@@ -134,6 +139,15 @@ def test_bad_flags_are_refused_naming_the_flag(extra, match, tmp_path, capsys):
     assert _fit(_file(tmp_path), out, *extra) == 2
     assert match in capsys.readouterr().err
     assert not F.partial_dir(out).exists()
+
+
+def test_a_system_built_in_code_without_a_record_is_refused(tmp_path):
+    """A System whose record cannot rebuild it (the saved observer could never be loaded) is refused before any
+    work."""
+    bare = Declared(Declaration(f=lambda x: -x, n_x=2, measured=[1]), {})
+    with pytest.raises(F.FitError, match="system: .* cannot be rebuilt"):
+        F.fit(bare, tmp_path / "model", profile="quick")
+    assert not F.partial_dir(tmp_path / "model").exists()
 
 
 def test_an_existing_folder_is_never_overwritten(tmp_path, capsys):

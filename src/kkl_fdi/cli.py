@@ -141,12 +141,25 @@ def _detector(a):
         raise CLIError(f"--method: unknown method {a.method!r}; choose one of {', '.join(METHODS)}")
     model = _model_dir(a.model)
     obs = _load(model)
+    _warn_fit(model)
     try:
         return Detector.from_saved(model, method=a.method, false_alarms_per_day=a.false_alarms_per_day,
                                    detection=a.detection, isolation=a.isolation, frozen=a.frozen, lost=a.lost,
                                    obs=obs)
     except ValueError as e:
         raise _flagged(e) from None
+
+
+def _warn_fit(model: Path) -> None:
+    """One stderr line per warning that ``kkl-fdi fit`` saved with the observer (its checks of Assumptions 1
+    and 2, :func:`kkl_fdi.fit.check_assumptions`): a detector on such an observer is used at the user's risk."""
+    from .fit import load_record
+    try:
+        rec = load_record(model)
+    except (OSError, ValueError):
+        raise CLIError(f"--model: {model}/fit.json is unreadable; refit the observer") from None
+    for w in (rec or {}).get("warnings", []):
+        print(f"kkl-fdi: warning: the fit of this observer found: {w}", file=sys.stderr)
 
 
 def _reading(a, obs, source: str):

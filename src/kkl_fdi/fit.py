@@ -235,8 +235,14 @@ def check_assumptions(system, test, sigma: float, seed: int = 0) -> dict:
 
 # ----------------------------------------------------------------------------------------- the fit
 def _resolve(system):
-    from .systems import System, load_system
+    from .systems import System, load_system, make_system
     if isinstance(system, System):
+        try:            # the saved observer rebuilds its system from this record: it must work now
+            make_system(system.config)
+        except (KeyError, TypeError, ValueError) as e:
+            raise FitError(f"system: {system.name} cannot be rebuilt from its record ({type(e).__name__}: {e}); "
+                           "declare it in a file and give its reference (path/to/file.py:Name), or load it with "
+                           "kkl_fdi.systems.load_system") from None
         return system
     if isinstance(system, str):
         from .systems import BUILTIN
