@@ -251,3 +251,35 @@ def test_the_readme_example_runs(tmp_path, monkeypatch):
     assert p.returncode == 0, p.stderr[-3000:]
     assert float(p.stdout.strip().splitlines()[-1]) >= 10.0          # detected at or after the bias's onset
     assert (tmp_path / "vdp" / "fit.json").exists()
+
+
+PHASES = '''import numpy as np
+from kkl_fdi.systems import Declaration
+
+OMEGA = [1.0, 1.3, 0.7]
+
+def f(x, xp):
+    d = x[..., None, :] - x[..., :, None]                 # d[i, j] = θ_j − θ_i
+    om = xp.asarray(OMEGA, dtype=x.dtype) if xp is np else xp.tensor(OMEGA, dtype=x.dtype, device=x.device)
+    return om + xp.sin(d).sum(-1)
+
+NET = Declaration(f=f, n_x=3, measured=[1, 2], box=(-2.0, 2.0), periodic=True, name="three phases")
+'''
+
+
+def test_a_phase_network_of_ones_own_fits_the_geometry_observer_and_detects_on_wrapped_readings(tmp_path, capsys):
+    """periodic=True: the geometry-aware observer, errors on the circle, and detect unwraps the readings."""
+    src, out = _file(tmp_path, PHASES, "net.py"), tmp_path / "model"
+    small = ["--set", "03_observer.epochs=5", "--set", "03_observer.hidden=32", "--set", "02_data.n_test=8"]
+    assert main(["fit", f"{src}:NET", "-o", str(out), "--profile", "quick", *small]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["variant"] == "geometry"
+    csv, res = tmp_path / "bias.csv", tmp_path / "res.csv"
+    assert main(["simulate", "--model", str(out), "--fault", "kind=bias,sensor=2,onset=10,magnitude=1.0",
+                 "-o", str(csv)]) == 0
+    capsys.readouterr()
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    data[:, 1:] = np.angle(np.exp(1j * data[:, 1:]))              # as an instrument writes phases: wrapped
+    np.savetxt(csv, data, delimiter=",", header="t,y1,y2", comments="", fmt="%.12g")
+    assert main(["detect", str(csv), "--model", str(out), "-o", str(res)]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    assert summ["detected_at"] is not None and summ["detected_at"] >= 10.0 and summ["unwrapped"]["sensors"] == [1, 2]
