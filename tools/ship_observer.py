@@ -15,7 +15,6 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
-import platform
 import shutil
 import subprocess
 import sys
@@ -23,16 +22,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DEST = ROOT / "src" / "kkl_fdi" / "data" / "observer"
-
-
-def cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+sys.path.insert(0, str(ROOT / "src"))
+from kkl_fdi.utils import cpu_name  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -58,7 +49,7 @@ def main(argv=None) -> int:
                             capture_output=True, text=True).stdout.strip()
     (tmp / "shipped.json").write_text(json.dumps({
         "variant": variant, "reason": json.loads(default.read_text()).get("reason"), "commit": commit,
-        "cpu": cpu(), "date": datetime.date.today().isoformat(),
+        "cpu": cpu_name(), "date": datetime.date.today().isoformat(),
         "sha256": {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in files}}, indent=1) + "\n")
     shutil.rmtree(DEST, ignore_errors=True)
     tmp.replace(DEST)

@@ -276,6 +276,7 @@ def fit(system, out, profile: str = "paper", overrides: dict | None = None, sigm
     from .fdi import noisy_twins
     from .layout import observer_dir
     from .longrun import LongRunSpec
+    from .utils import cpu_name
     out = Path(out)
     if out.exists():
         raise FitError(f"out: {out} exists; fit writes a new folder (remove it, or name another)")
@@ -346,7 +347,7 @@ def fit(system, out, profile: str = "paper", overrides: dict | None = None, sigm
                              "daily_default": key, "daily_measured_per_day": val["per_day"],
                              "daily_measured_per_day_95ci": val["per_day_95ci"]},
               "seconds": {**seconds, "total": time.perf_counter() - t_all}, "resumed": resumed,
-              "cpu": _cpu(), "date": time.strftime("%Y-%m-%d")}
+              "cpu": cpu_name(), "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(obs_dir / FIT_RECORD, record)
     os.replace(obs_dir, out)                      # the complete folder appears at once
     if not keep_work:
@@ -461,17 +462,6 @@ def system_source(ref: str) -> str:
     if spec is None or not spec.origin:
         raise SystemFileError(f"system module {where}: cannot be found")
     return Path(spec.origin).read_text()
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-    return platform.processor() or platform.machine()
 
 
 def load_record(model_dir) -> dict | None:

@@ -1,4 +1,4 @@
-"""Small shared helpers: device choice, seeding, angle wrapping."""
+"""Small shared helpers: device choice, seeding, angle wrapping, the CPU's name."""
 from __future__ import annotations
 
 import random
@@ -72,3 +72,17 @@ def checked_records(name: str, a, t, width: int, what: str, not_finite: str):
     if not np.isfinite(a).all():
         raise ValueError(f"{name}: {not_finite}")
     return t, a
+
+
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``, else the platform's): results depend on the CPU kind (bfloat16
+    training where it is native), so the records that carry timings or trained weights name it."""
+    from pathlib import Path
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+    return platform.processor() or platform.machine()
