@@ -93,6 +93,10 @@ def test_fit_then_detect_a_fault_and_refuse_the_observer_once_its_file_changes(t
     capsys.readouterr()
     assert main(["detect", str(csv), "--model", str(out), "-o", str(res)]) == 0
     assert json.loads(capsys.readouterr().out)["detected_at"] is None
+    # info names the system, the fit's profile and its thresholds
+    assert main(["info", "--model", str(out)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["variant"] == "paper" and info["system"]["ref"] == f"{src}:SYS" and info["fit"]["profile"] == "quick"
     # a warning saved by the fit is repeated by every detect on the observer
     rec = json.loads((out / F.FIT_RECORD).read_text())
     (out / F.FIT_RECORD).write_text(json.dumps({**rec, "warnings": ["injectivity: a test warning"]}))

@@ -651,7 +651,19 @@ def cmd_fit(a) -> int:
 
 def cmd_info(a) -> int:
     from .artifacts import MissingArtifactError, artifacts_dir
-    from .layout import default_variant
+    from .layout import default_variant, is_observer_dir
+    if a.model is not None:              # one observer folder: where it came from, and how it was fitted
+        from .fit import load_record
+        d = Path(a.model)
+        if not is_observer_dir(d):
+            raise CLIError(f"--model: {d} holds no observer (config.json missing)")
+        cfg = json.loads((d / "config.json").read_text())
+        rec = load_record(d)
+        out = {"model": str(d), "variant": cfg.get("variant"), "system": cfg.get("system"),
+               "fit": None if rec is None else {k: rec.get(k) for k in ("profile", "warnings", "thresholds", "seconds",
+                                                                          "cpu", "date")}}
+        print(json.dumps(out))
+        return 0
     out = {"artifacts": str(artifacts_dir(a.artifacts))}
     try:
         out["default_observer"] = default_variant(a.artifacts)
@@ -722,6 +734,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(fn=cmd_fit)
     i = sub.add_parser("info", help="where artefacts live and which observer is the default")
     i.add_argument("--artifacts")
+    i.add_argument("--model", help="an observer folder: its system, variant and (for one kkl-fdi fit made) the "
+                   "fit's profile, warnings, thresholds and time")
     i.set_defaults(fn=cmd_info)
     return ap
 

@@ -370,7 +370,8 @@ def assess(model_dir, records: int = 20, seeds: int = 10, kinds=("bias", "sigmoi
 
     * ``estimation``: the error of the unmeasured coordinates (on the circle for a phase network) over
       ``records`` fault-free noisy records of ``t_end`` s, from ``t_eval`` s on: median, RMSE and 95th
-      percentile of |x̂_j − x_j|, and the share of samples more than 1 unit off;
+      percentile of |x̂_j − x_j|, and the share of samples more than 1 unit off; ``example``: the first record's
+      t, x and x̂, for a figure;
     * ``benchmark``: for each fault kind of ``kinds`` on each sensor, ``seeds`` records with the fault of
       ``magnitude`` starting at a time drawn in ``onset`` (a sigmoid of steepness ``sigmoid_rate``, the book's
       benchmark's), and 2·``seeds`` fault-free records, decided by
@@ -411,7 +412,8 @@ def assess(model_dir, records: int = 20, seeds: int = 10, kinds=("bias", "sigmoi
     estimation = {"records": int(records), "t_eval": float(t_eval), "coordinates": [j + 1 for j in un],
                   "median": float(np.median(e)), "rmse": float(np.sqrt(np.mean(e ** 2))),
                   "p95": float(np.percentile(e, 95)), "over_1": float(np.mean(e > 1.0)),
-                  "per_coordinate_rmse": np.sqrt(np.mean(e ** 2, axis=(0, 1))).tolist()}
+                  "per_coordinate_rmse": np.sqrt(np.mean(e ** 2, axis=(0, 1))).tolist(),
+                  "example": {"t": t, "x": free["x"][0], "x_hat": est.x_hat[0]}}
     # the benchmark: faulty records of each kind and sensor, and fault-free ones
     rng = np.random.default_rng(ASSESS_SEED_OFFSET)
     cells = [(k, i) for k in kinds for i in range(1, n_y + 1)]
