@@ -7,7 +7,7 @@
     kkl-fdi simulate --fault kind=bias,sensor=2,onset=5 -o FILE.csv
     kkl-fdi fit path/to/file.py:Name -o DIR [--profile quick]  an observer, its thresholds and its daily
                                                              calibration for a system of your own
-    kkl-fdi info                                             where the artefacts are
+    kkl-fdi info [--model DIR]                               where the artefacts are, or what an observer is
 
 Input CSV: header ``t,y1,…,y{n_y}``, one row per sample, t strictly increasing with the spacing the
 model was trained for. A file of any length is read and decided in blocks (memory stays bounded).
