@@ -70,8 +70,10 @@ def test_fit_then_detect_a_fault_and_refuse_the_observer_once_its_file_changes(t
     src = _file(tmp_path)
     out = tmp_path / "model"
     assert _fit(src, out) == 0
-    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    io = capsys.readouterr()
+    rec = json.loads(io.out.strip().splitlines()[-1])
     assert rec["variant"] == "paper" and rec["profile"] == "quick"
+    assert "long records: 100 %" in io.err and "[6/6] 10_long_horizon" in io.err     # progress, stage by stage
     assert not F.partial_dir(out).exists()                       # the work folder is gone after success
     saved = F.load_record(out)
     assert saved["system"]["sha256"] and saved["settings"]["02_data"]["n_train"] == F.QUICK["02_data"]["n_train"]
@@ -93,6 +95,9 @@ def test_fit_then_detect_a_fault_and_refuse_the_observer_once_its_file_changes(t
     capsys.readouterr()
     assert main(["detect", str(csv), "--model", str(out), "-o", str(res)]) == 0
     assert json.loads(capsys.readouterr().out)["detected_at"] is None
+    # the hybrid is not calibrated by a fit: refused, saying so
+    assert main(["detect", str(csv), "--model", str(out), "--method", "hybrid-glr", "-o", str(res)]) == 2
+    assert "kkl-fdi fit does not calibrate the hybrid" in capsys.readouterr().err
     # info names the system, the fit's profile and its thresholds
     assert main(["info", "--model", str(out)]) == 0
     info = json.loads(capsys.readouterr().out)

@@ -633,7 +633,7 @@ def cmd_fit(a) -> int:
         print(line, file=sys.stderr, flush=True)
     try:
         record = fit(a.system, a.output, profile=a.profile, overrides=overrides, sigma=a.sigma, log=log,
-                     progress=a.progress, keep_work=a.keep_work)
+                     progress=sys.stderr.isatty() if a.progress is None else a.progress, keep_work=a.keep_work)
     except SystemFileError as e:
         raise CLIError(str(e)) from None
     except FitError as e:
@@ -729,7 +729,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "data, the calibrations and the long records (default 0.02, the paper's)")
     f.add_argument("--set", action="append", default=[], metavar="STAGE.NAME=VALUE", help="any parameter of a "
                    "stage by the notebook's name, e.g. 03_observer.epochs=20 or 02_data.n_train=30")
-    f.add_argument("--progress", action="store_true", help="the training's progress bar")
+    f.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="the training's "
+                   "progress bar (default: when standard error is a terminal)")
     f.add_argument("--keep-work", action="store_true", help="keep DIR.partial (datasets, long records) after success")
     f.set_defaults(fn=cmd_fit)
     i = sub.add_parser("info", help="where artefacts live and which observer is the default")

@@ -334,7 +334,14 @@ def fit(system, out, profile: str = "paper", overrides: dict | None = None, sigm
                "of fault-free records")
     cus = cusum_standardisation(obs, spec)
     starts = noisy_twins(system, design, sets["test"], i["calib_seeds"], spec.sigma)   # starts from the box
-    summ = daily(obs, obs_dir, work, spec, cus, starts=starts)
+    shown = set()
+
+    def blocks(done: int, total: int):           # a line at each quarter of the long records
+        q = 4 * done // total
+        if q not in shown and q > 0:
+            shown.add(q)
+            log(f"      long records: {25 * q} % ({time.perf_counter() - t0:.0f} s)")
+    summ = daily(obs, obs_dir, work, spec, cus, progress=blocks, starts=starts)
     seconds["10_long_horizon"] = time.perf_counter() - t0
     key = summ["default"]
     val = summ["validation"][key]["any"]

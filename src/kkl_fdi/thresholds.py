@@ -268,8 +268,10 @@ def hybrid_calibration(directory, variant: str | None = None) -> Calibration:
     says how short it is. ValueError (``method: hybrid-glr: …``) when the folder has none, or it is unusable."""
     p = thresholds_path(directory, "hybrid")
     if not p.exists():
-        raise ValueError(f"method: hybrid-glr: {directory} has no hybrid calibration ({p.name} missing); the "
-                         f"book's build makes it with {THRESHOLD_SECTIONS['hybrid']}")
+        fitted = (Path(directory) / "fit.json").exists()
+        raise ValueError(f"method: hybrid-glr: {directory} has no hybrid calibration ({p.name} missing); "
+                         + ("kkl-fdi fit does not calibrate the hybrid yet: use --method paper or cusum-r" if fitted
+                            else f"the book's build makes it with {THRESHOLD_SECTIONS['hybrid']}"))
     doc = read_thresholds(directory, "hybrid")
     v = doc["values"]
     saved = (doc["config"].get("observer") or {}).get("variant")
