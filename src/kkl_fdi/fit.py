@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .layout import FIT_RECORD  # the name of the fit's record in the observer's folder
+
 #: The stages of a fit, by the notebook whose parameters they take.
 STAGES = ("01_model", "02_data", "03_observer", "04_bounds", "05_isolation", "10_long_horizon")
 
@@ -85,8 +87,6 @@ UNOBSERVABLE_COND = 1e12
 #: record (along the flow).
 INJ_POINTS, INJ_NEIGHBOURS, INJ_APART_S, INJ_FOLD, INJ_X, INJ_NEAR, INJ_MIN_NEAR = 2000, 16, 0.5, 20.0, 0.2, 0.05, 50
 
-#: The name of the fit's record in the observer's folder.
-FIT_RECORD = "fit.json"
 
 
 class FitError(ValueError):

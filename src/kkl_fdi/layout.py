@@ -212,5 +212,7 @@ def own_dir(name: str, root=None) -> Path:
     return _base(root) / "own" / name
 
 
+#: The record that :func:`kkl_fdi.fit.fit` leaves in the observer folder it makes.
+FIT_RECORD = "fit.json"
 #: The files of an observer folder that :func:`kkl_fdi.fit.fit` makes (besides the observer's own).
-FIT_FILES = ("fit.json", "thresholds_detection.json", "thresholds_isolation.json", "thresholds_daily.json")
+FIT_FILES = (FIT_RECORD, "thresholds_detection.json", "thresholds_isolation.json", "thresholds_daily.json")

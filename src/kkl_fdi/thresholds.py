@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .artifacts import atomic_write_json, check_config, config_hash
-from .layout import OBSERVER_CONFIG
+from .layout import FIT_RECORD, OBSERVER_CONFIG
 
 #: The sections of an observer's thresholds, and the notebook that computes each (book eqs. eq-tau and
 #: eq-rdelta and the long-horizon page's daily calibration).
@@ -268,7 +268,7 @@ def hybrid_calibration(directory, variant: str | None = None) -> Calibration:
     says how short it is. ValueError (``method: hybrid-glr: …``) when the folder has none, or it is unusable."""
     p = thresholds_path(directory, "hybrid")
     if not p.exists():
-        fitted = (Path(directory) / "fit.json").exists()
+        fitted = (Path(directory) / FIT_RECORD).exists()
         raise ValueError(f"method: hybrid-glr: {directory} has no hybrid calibration ({p.name} missing); "
                          + ("kkl-fdi fit does not calibrate the hybrid yet: use --method paper or cusum-r" if fitted
                             else f"the book's build makes it with {THRESHOLD_SECTIONS['hybrid']}"))
