@@ -155,6 +155,70 @@ def test_a_filter_that_lost_lock_is_reanchored_and_recovers():
     assert stuck.nis[late].mean() > 2.0
 
 
+def _far_anchor(seed=5, t_end=4.0):
+    """A fault-free record whose anchor is 1.5 rad off on every unmeasured phase (told 0.05 rad), with the
+    KKL right from 0.1 s after the anchor on (the lock test's record above)."""
+    s = kuramoto()
+    rec = simulate_case(s, [], sigma=0.02, seed=seed, t_end=t_end)
+    k_a = 100
+    un = [j for j in range(s.n_x) if j not in s.measured]
+    x_hat = rec["x"] + np.random.default_rng(1).normal(0.0, 0.05, rec["x"].shape)
+    x_hat[:k_a + 14, un] += 1.5
+    return s, rec, k_a, x_hat
+
+
+def test_the_settling_gate_holds_the_cusum_until_the_nominal_filter_is_consistent():
+    """Without the gate, the CUSUM runs from the anchor while the far-off filter converges, and g gathers
+    what the transient leaves. With it, g is 0 until the bank restarted and its nominal filter's windowed
+    NIS over a full window is consistent; from then on it is the CUSUM of the same λ, and stays small.
+    Everything but g and the arming is the same as without the gate here (the restart is the lock
+    test's, at the same sample)."""
+    s, rec, k_a, x_hat = _far_anchor()
+    t = rec["t"]
+    off = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=t[k_a], x0_sd=0.05)
+    on = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=t[k_a], x0_sd=0.05, settle_p=0.2)
+    assert off.armed[k_a:].all() and [e.sample for e in on.reanchors] == [e.sample for e in off.reanchors]
+    k_r = on.reanchors[0].sample
+    W = int(round(1.0 / np.median(np.diff(t))))
+    k_arm = int(np.argmax(on.armed))
+    assert k_r + W <= k_arm < k_r + W + 50 and on.armed[k_arm:].all() and not on.armed[:k_arm].any()
+    assert np.all(on.glr[:k_arm] == 0)
+    assert off.glr[k_a:k_r].max() > 3 * on.glr.max()
+    g = np.zeros(s.n_y)
+    for k in range(k_arm, t.size):
+        g = np.maximum(0.0, g + on.llr[k])
+    np.testing.assert_allclose(on.glr[-1], g, rtol=1e-12, atol=1e-12)
+
+
+def test_a_fault_from_the_start_is_tested_by_the_gates_deadline():
+    """A 0.5 bias on sensor 2 from the first sample keeps the nominal filter inconsistent: the gate never
+    sees it settle, re-anchors it while it waits, and opens at its deadline (``settle_max`` after the
+    start), never later; the fault is then detected and isolated. No silent "no fault"."""
+    s = kuramoto()
+    rec = simulate_case(s, [{"kind": "bias", "sensor": 2, "onset": 0.0, "magnitude": 0.5}], sigma=0.02,
+                        seed=24, t_end=T_END)
+    t = rec["t"]
+    x_hat = rec["x"] + np.random.default_rng(8).normal(0.0, 0.05, rec["x"].shape)
+    r = hybrid_bank(s, t, rec["y"], x_hat, t_anchor=T_ANCHOR, x0_sd=0.05, start=2.0, settle_p=0.2,
+                    settle_max=1.0)
+    k_s, k_dead = int(np.argmax(t >= 2.0)), int(np.argmax(t >= 3.0))
+    k_arm = int(np.argmax(r.armed))
+    assert k_s < k_arm <= k_dead + 1, "held while inconsistent, armed by the deadline"
+    assert r.glr[-1].max() > THRESHOLD and r.isolate()[-1] == 2
+
+
+@pytest.mark.parametrize("armed, spans", [
+    ([1, 1, 1, 1, 1], []),
+    ([0, 0, 1, 1, 1], [(2.0, 4.0)]),
+    ([0, 0, 0, 1, 0], [(2.0, 6.0), (8.0, None)]),
+    ([0, 0, 0, 0, 0], [(2.0, None)]),
+])
+def test_held_spans_are_the_gaps_from_the_start_on(armed, spans):
+    from kkl_fdi.hybrid import held_spans
+    t = 2.0 * np.arange(5.0)
+    assert held_spans(t, np.asarray(armed, bool), 1) == spans
+
+
 def test_a_covariance_that_breaks_restarts_the_bank_instead_of_giving_nan():
     """An unobservable unstable mode (ẋ₂ = 200 x₂): its variance overflows within a few hundred samples.
     The bank restarts from the anchor each time (cause "covariance"), and every statistic stays finite."""
@@ -245,6 +309,11 @@ def good_args():
     ({"lock_p": 1.0}, "lock_p"),
     ({"lead_glr": -1.0}, "lead_glr"),
     ({"lead_glr": np.inf}, "lead_glr"),
+    ({"settle_p": 0.0}, "settle_p"),
+    ({"settle_p": 1.0}, "settle_p"),
+    ({"settle_p": "often"}, "settle_p"),
+    ({"settle_max": 0.0}, "settle_max"),
+    ({"settle_max": np.nan}, "settle_max"),
     ({"start": 0.5}, "start"),
     ({"start": -1.0}, "start"),
     ({"start": 0.05}, "start"),          # before the anchor (0.1 s): no filter runs there yet
@@ -544,11 +613,18 @@ def test_the_front_door_gives_the_hybrid_with_its_calibration(hybrid_model, tmp_
     res = det.run(case["t"], case["y"])
     t = case["t"]
     # a calibration of three short records on a briefly trained observer: an early alarm may happen, but
-    # the fault must be caught and its sensor isolated once it is there, and nothing decided before the start
-    assert res.detection_time is not None and res.detected[t >= 6.5].mean() > 0.5
-    assert 3 in res.isolation_times and res.isolated[t >= 7.0, 2].mean() > 0.5
-    assert not res.detected[t < det.settings["start"] - 1e-9].any()
-    assert set(res.summary()) >= {"detected_at", "isolated", "reanchors", "samples"}
+    # the fault must be caught and its sensor isolated once it is there and the test runs (the settling
+    # gate may hold it up to settle_max after the start, and says so), and nothing decided before the start
+    st = det.settings
+    assert st["settle_p"] > 0 and all(b is not None and b <= st["start"] + st["settle_max"] + 0.01
+                                      for a, b in res.held)
+    live = max([6.0] + [b for a, b in res.held])
+    assert res.detection_time is not None and res.detected[t >= live + 0.5].mean() > 0.5
+    assert 3 in res.isolation_times and res.isolated[t >= live + 0.5, 2].mean() > 0.5
+    assert not res.detected[t < st["start"] - 1e-9].any()
+    for a, b in res.held:
+        assert not res.detected[(t >= a) & (t < b)].any()
+    assert set(res.summary()) >= {"detected_at", "isolated", "reanchors", "held", "samples"}
     with pytest.raises(ValueError, match="^t:"):
         det.run(case["t"][case["t"] < 4.0], case["y"][case["t"] < 4.0])
     with pytest.raises(ValueError, match="^false_alarms_per_day"):
@@ -576,8 +652,9 @@ def test_the_cli_runs_the_hybrid_on_a_file_and_refuses_a_stream(hybrid_model, mo
     assert summ["method"] == "hybrid-glr" and summ["detected_at"] is not None and "2" in summ["isolated"]
     dec = np.loadtxt(out, delimiter=",", skiprows=1)
     n_y = obs.system.n_y
-    assert dec[dec[:, 0] >= 7.0, 1 + n_y + 1 + 1].mean() > 0.5       # isolated2 once the fault is there
-    assert isinstance(summ["reanchors"], list)
+    live = max([7.0] + [r["until"] + 0.5 for r in summ["held"]])   # once the fault is there and the test runs
+    assert dec[dec[:, 0] >= live, 1 + n_y + 1 + 1].mean() > 0.5       # isolated2
+    assert isinstance(summ["reanchors"], list) and isinstance(summ["held"], list)
     header = out.read_text().splitlines()[0].split(",")
     n = obs.system.n_y
     each = range(1, n + 1)

@@ -202,6 +202,7 @@ def _times(summ) -> list:
     for key in ("isolated", "invalid", "frozen", "lost"):
         out += list(summ.get(key, {}).values())
     out += [r["t"] for r in summ.get("reanchors", [])]
+    out += [v for r in summ.get("held", []) for v in (r["from"], r["until"]) if v is not None]
     return out
 
 
@@ -224,6 +225,8 @@ def _stamped(summ, tmap: dict, grid, unwrap) -> dict:
             out[key] = {k: tmap.get(v, v) for k, v in out[key].items()}
     if "reanchors" in out:
         out["reanchors"] = [{**r, "t": tmap.get(r["t"], r["t"])} for r in out["reanchors"]]
+    if "held" in out:
+        out["held"] = [{k: tmap.get(v, v) for k, v in r.items()} for r in out["held"]]
     out["time"] = grid.describe()
     out["unwrapped"] = unwrap.describe()
     return out
@@ -387,7 +390,8 @@ def _detect_hybrid(a, obs, det) -> int:
     """``--method hybrid-glr`` on a file (:class:`kkl_fdi.hybrid.HybridDetector`): the bank runs over the
     whole record, so the file is read at once (and decided far more slowly than by the other rules:
     perf/hybrid_detect.py), and a live stream is refused. Output CSV: ``t, g1..g{n_y}, detected,
-    isolated1..{n_y}, restart, invalid1..``; the summary lists the restarts (re-anchors on the KKL estimate)."""
+    isolated1..{n_y}, restart, invalid1..``; the summary lists the restarts (re-anchors on the KKL estimate) and
+    the spans where the test was held while the bank settled, each also a warning on stderr."""
     if str(a.input) == "-":
         raise CLIError("--method: hybrid-glr decides a whole record (its filter bank runs over the file); a live "
                        "stream ('-') needs paper or cusum-r")
@@ -417,6 +421,10 @@ def _detect_hybrid(a, obs, det) -> int:
     summ = _stamped(summ, tmap, grid, unwrap)
     print(json.dumps({**summ, **det.describe()}))
     _warn_unwrap(summ)
+    for r in summ["held"]:     # a span with no test is no "no fault": say so
+        until = "the end of the record" if r["until"] is None else f"{r['until']:g} s"
+        print(f"kkl-fdi: warning: the hybrid's test was held from {r['from']:g} s to {until} while its filter "
+              "bank settled (re-anchored on the observer); nothing in that span was decided", file=sys.stderr)
     return 0
 
 

@@ -122,7 +122,7 @@ def study(system, t, x, y, observers: dict, hybrid: dict, sigma_w: float, sigma_
     summaries (:func:`error_summary`, the RMSE from ``t_late`` on, and the records still more than 1 rad off
     from ``t_late`` on) of the estimators that cost little (the learned observers, the UKF and the hybrid) on
     every record of ``y``; they run on every record at once, and the table's rows are their first records."""
-    from .hybrid import hybrid_bank
+    from .hybrid import bank_kwargs, hybrid_bank
     from .observability import local_bound, pcrb, window_gramian
     from .pf import particle_filter
     from .ukf import ukf
@@ -156,8 +156,7 @@ def study(system, t, x, y, observers: dict, hybrid: dict, sigma_w: float, sigma_
         res = timed("hybrid", lambda: hybrid_bank(
             system, t, y_all, est_all["geometry"], t_anchor=t_eval,
             x0_sd=np.asarray(hybrid["x0_sd"], dtype=np.float64), sigma_w=sigma_w, sigma_v=sigma_v,
-            start=settings.get("start"), reanchor_k=settings["reanchor_k"], bias_rate=settings["bias_rate"],
-            q_inflation=settings.get("q_inflation", 1.0), device=device), n_all)
+            device=device, **bank_kwargs(settings)), n_all)
         est_all["hybrid"] = res.x_nominal
         diag["hybrid_restarts"] = res.n_reanchors[:B].tolist()
         diag["hybrid_restarts_all"] = int(res.n_reanchors.sum())

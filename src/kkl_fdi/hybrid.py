@@ -53,6 +53,23 @@ takes its start, and its restarts, from the KKL estimate x̂ and its evidence fr
   covariance stops being finite or positive definite restarts the same way at once, so the bank never
   returns NaN (a NaN statistic never crosses a threshold, so it would answer "no fault"). Each restart
   is reported (:class:`Reanchor`);
+* **the settling gate** (``settle_p``; off when None): a bank that is still converging is not yet a test.
+  The anchor's KKL estimate can be far off (1.9 rad on an unmeasured phase at 2 s on one fault-free
+  record of the ceiling's benchmark, against an error standard deviation of 0.3–0.7 rad), and a filter
+  that starts there converges over seconds, during which a bias hypothesis explains part of the mismatch
+  and its g^i grows without bound (432× its threshold on that record). So each record's CUSUM runs only
+  once the bank has *settled*: its nominal filter's windowed NIS over a full window is at most the
+  (1 − ``settle_p``) quantile of χ²_ν (the lock test's statistic and approximation), or ``settle_max`` s
+  have passed since the start or since the restart that held it, whichever comes first. So a fault
+  present from the start, which keeps the nominal filter inconsistent, is tested at most ``settle_max``
+  later, never skipped (restarts while held keep the deadline). While a record is held, g stays 0, the
+  tested filter is the nominal one, and the lock test may re-anchor it once on inconsistency alone,
+  without the KKL's disagreement: there is no locked filter yet to protect from a wandering KKL, and an
+  inconsistent one restarts from the KKL's newer estimate with the anchor's wider covariance (on the
+  record above the KKL agreed with the wrong filter, so the usual rule never fired). Only once per hold:
+  on a poor observer, a restart at every full window would start each new filter before the last had
+  converged, and it would never settle. A restart of a running test holds it again. The
+  bank returns where its test ran (``armed``), and :meth:`HybridDecisions.summary` reports the held spans;
 * **the test**: with ℓ^j_k the Gaussian log-likelihood of filter j's innovation, the log-likelihood
   ratio of "sensor i is biased" against "no fault" is λ^i_k = ℓ^i_k − ℓ^0_k, and its CUSUM
   g^i_k = max(0, g^i_{k−1} + λ^i_k) is the multiple-model GLR of Willsky & Jones (1976) with the onset
@@ -110,6 +127,9 @@ METHOD = "hybrid-glr"
 FILTERS = ("ukf", "ekf")
 #: Restart causes, in :class:`Reanchor` and :attr:`HybridResult.cause`'s codes 1 and 2.
 CAUSES = ("lock", "covariance")
+#: The settings of :func:`hybrid_bank` that a saved calibration or :data:`kkl_fdi.benchmark.HYBRID` carries
+#: besides the anchor's time (:func:`bank_kwargs`).
+BANK_SETTINGS = ("start", "reanchor_k", "bias_rate", "q_inflation", "settle_p", "settle_max")
 #: The lock test's cap on one sample's NIS, in units of its number of valid readings (module docstring).
 NIS_CLIP = 2.0
 
@@ -138,7 +158,9 @@ class HybridResult:
     lock test's filter j* (0 nominal, i the bias on sensor i); ``start``: the sample the CUSUM starts
     at (g is 0 before it); ``x_nominal`` (B, T, n_x): the nominal filter's estimate (NaN
     before the anchor); ``cause`` (B, T) int8: 0, or 1 + the index of the restart's cause in
-    :data:`CAUSES`; ``reanchors``: those restarts in time order (the anchor itself is not one).
+    :data:`CAUSES`; ``reanchors``: those restarts in time order (the anchor itself is not one); ``armed``
+    (B, T) bool: the record's CUSUM runs at that sample (from ``start`` on, except where the settling gate
+    holds it).
     """
 
     t: np.ndarray
@@ -153,6 +175,7 @@ class HybridResult:
     window_nis: np.ndarray = None
     tested: np.ndarray = None
     start: int = 0
+    armed: np.ndarray = None
     reanchors: list = field(default_factory=list)
     method: str = METHOD
 
@@ -164,6 +187,12 @@ class HybridResult:
     def isolate(self) -> np.ndarray:
         """The most likely hypothesis at each sample (B, T): the 1-based sensor of the largest g^i."""
         return np.argmax(self.glr, axis=-1) + 1
+
+
+def bank_kwargs(settings: dict) -> dict:
+    """The keyword arguments of :func:`hybrid_bank` among ``settings`` (those of :data:`BANK_SETTINGS` that it
+    holds; a calibration saved before a setting existed leaves that setting at its default)."""
+    return {k: settings[k] for k in BANK_SETTINGS if k in settings}
 
 
 def periodic_coordinates(system) -> np.ndarray:
@@ -238,6 +267,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                 sigma_w: float = 0.02, sigma_v: float = 0.02, bias_rate: float = 0.05,
                 reanchor_k: float = 8.0, lock_window: float = 1.0, lock_p: float = 1e-4,
                 lead_glr: float = 5.0, start: float | None = None, q_inflation: float = 1.0,
+                settle_p: float | None = None, settle_max: float = 3.0,
                 filter: str = "ukf", device=None, jitter: float = 1e-10) -> HybridResult:
     """Run the hybrid bank (module docstring) on records ``y`` (B, T, n_y) or (T, n_y) sampled on ``t``.
 
@@ -249,7 +279,9 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     ``lock_window`` (s), ``lock_p`` (in (0, 1)) and ``lead_glr`` (≥ 0): its window W, false-restart
     probability per test and the level above which the leading hypothesis's filter is tested (module
     docstring). ``start`` (s, in [t_anchor, t[-1]]; default ``t_anchor``): the CUSUM starts at its
-    sample.
+    sample. ``settle_p`` (in (0, 1); None: off) and ``settle_max`` (s, > 0): the settling gate (module
+    docstring): the CUSUM of a record runs only once its nominal filter is consistent, at most
+    ``settle_max`` after the start or a restart.
     ``sigma_w``, ``sigma_v``: the process and measurement noise levels; ``bias_rate``: the bias
     random walk; ``filter``: ``"ukf"`` or ``"ekf"``.
 
@@ -270,6 +302,11 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         raise ValueError(f"lead_glr: must be a number >= 0, got {lead_glr!r}") from None
     if not (lead_glr >= 0 and np.isfinite(lead_glr)):
         raise ValueError(f"lead_glr: must be a finite number >= 0, got {lead_glr!r}")
+    if settle_p is not None:
+        settle_p = _positive("settle_p", settle_p)
+        if not settle_p < 1:
+            raise ValueError(f"settle_p: must lie in (0, 1), got {settle_p!r}")
+    settle_max = _positive("settle_max", settle_max)
     if filter not in FILTERS:
         raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
     jitter = _positive("jitter", jitter)   # > 0: the nominal filter's bias has variance jitter only
@@ -304,6 +341,8 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     W = max(1, int(round(lock_window / float(np.median(dts))))) if dts.size else 1
     from statistics import NormalDist
     z_lock = NormalDist().inv_cdf(1.0 - lock_p)
+    z_settle = None if settle_p is None else NormalDist().inv_cdf(1.0 - settle_p)
+    S_max = max(1, int(round(settle_max / float(np.median(dts))))) if dts.size else 1
     x_hat = _kkl_estimate(system, t, y, x_hat, observer)
     if x_hat.ndim == 2:
         x_hat = x_hat[None]
@@ -412,6 +451,10 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     cause = torch.zeros((B, T), dtype=torch.int8, device=dev)
     g = torch.zeros((B, n_y), **dd)
     none = torch.zeros(B, dtype=torch.bool, device=dev)
+    armed = torch.zeros(B, dtype=torch.bool, device=dev)        # the record's CUSUM runs (settling gate)
+    retried = torch.zeros(B, dtype=torch.bool, device=dev)      # its hold has had its restart
+    since = torch.full((B,), k_s, dtype=torch.long, device=dev)  # its gate's deadline counts from here
+    armed_out = torch.zeros((B, T), dtype=torch.bool, device=dev)
     x, P, Lp = restart(torch.zeros((BH, n), **dd), P_anchor, L_anchor, k_a, ~none)
     for k in range(k_a, T):
         fresh = ~none if k == k_a else none
@@ -433,7 +476,12 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
             a = 2.0 / (9.0 * nu_w.clamp(min=1.0))
             q_w = nu_w * (1.0 - a + z_lock * a.sqrt()) ** 3                          # χ²_ν quantile
             incons = full & (N_w > q_w)
-            lock = ~broken & incons & (d2 > reanchor_k ** 2)
+            far = d2 > reanchor_k ** 2
+            if z_settle is not None:    # a held bank is re-anchored on inconsistency alone, once per hold
+                far = far | (~armed & ~retried)
+            lock = ~broken & incons & far
+            if z_settle is not None:
+                retried = retried | (lock & ~armed)
             dist[:, k] = torch.where(broken, 0.0, d2).sqrt()
             wnis_out[:, k] = torch.where(full, N_w / nu_w.clamp(min=1.0), 0.0)
             tested_out[:, k] = j_star.to(torch.int8)
@@ -455,7 +503,15 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         ll = ll.reshape(B, H)
         lam = ll[:, 1:] - ll[:, :1]
         if k >= k_s:
-            g = torch.clamp(g + lam, min=0.0)
+            if z_settle is None:
+                armed = ~none
+            else:       # the nominal filter consistent over a full window, or the deadline passed
+                N0, n0 = ring.sum(-1)[rec0], ring_n.sum(-1)[rec0]
+                a0 = 2.0 / (9.0 * n0.clamp(min=1.0))
+                settled = (n_upd >= W) & (N0 <= n0 * (1.0 - a0 + z_settle * a0.sqrt()) ** 3)
+                armed = armed | settled | (k - since >= S_max)
+                retried = retried & ~armed
+            g = torch.where(armed[:, None], torch.clamp(g + lam, min=0.0), g)
         nis = nis[::H] / n_valid[::H].clamp(min=1.0)
         if bool(fresh.any()):
             ll = torch.where(fresh[:, None], 0.0, ll)
@@ -466,7 +522,11 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
             ring = torch.where(rf[:, None], 0.0, ring)
             ring_n = torch.where(rf[:, None], 0.0, ring_n)
             n_upd = torch.where(fresh, 0, n_upd)
+            if z_settle is not None:    # a restart of a running test holds it again, with a new deadline;
+                since = torch.where(fresh & armed, max(k, k_s), since)   # one while held keeps the deadline
+                armed = armed & ~fresh
         glr[:, k], llr[:, k], loglik[:, k], nis_out[:, k] = g, lam, ll, nis
+        armed_out[:, k] = armed if k >= k_s else none
         x_nom[:, k] = x[::H, :n_x]
 
     cause_np = cause.cpu().numpy()
@@ -475,9 +535,11 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     out = HybridResult(t=t, anchor=k_a, glr=glr.cpu().numpy(), llr=llr.cpu().numpy(),
                        loglik=loglik.cpu().numpy(), nis=nis_out.cpu().numpy(), distance=dist.cpu().numpy(),
                        x_nominal=x_nom.cpu().numpy(), cause=cause_np, reanchors=events,
-                       window_nis=wnis_out.cpu().numpy(), tested=tested_out.cpu().numpy(), start=k_s)
+                       window_nis=wnis_out.cpu().numpy(), tested=tested_out.cpu().numpy(), start=k_s,
+                       armed=armed_out.cpu().numpy())
     if squeeze:
-        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested"):
+        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested",
+                     "armed"):
             setattr(out, name, getattr(out, name)[0])
     return out
 
@@ -608,14 +670,27 @@ class HybridDecisions:
     detection_time: float | None
     isolation_times: dict
     reanchors: list
+    held: list = field(default_factory=list)
 
     def summary(self) -> dict:
         """What ``kkl-fdi detect`` prints: first alarm, first isolation per sensor, the restarts (an operator
-        wants to see a re-anchor), the samples and those with an invalid reading."""
+        wants to see a re-anchor), the spans from the start on in which the test was held while the bank
+        settled (``until`` None: to the end of the record, which then went undecided there), the samples and
+        those with an invalid reading."""
         return {"detected_at": self.detection_time,
                 "isolated": {str(k): v for k, v in sorted(self.isolation_times.items())},
                 "reanchors": [{"t": r.time, "cause": r.cause} for r in self.reanchors],
+                "held": [{"from": a, "until": b} for a, b in self.held],
                 "samples_with_invalid_readings": int(self.invalid.any(-1).sum()), "samples": int(self.t.size)}
+
+
+def held_spans(t, armed, start: int) -> list:
+    """The spans [from, until) from sample ``start`` on where ``armed`` (T,) is False: (time, time or None
+    when the span runs to the end of the record)."""
+    off = ~np.asarray(armed, dtype=bool)
+    off[:start] = False
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
+    return [(float(t[a]), float(t[b]) if b < t.size else None) for a, b in zip(edges[::2], edges[1::2])]
 
 
 class HybridDetector:
@@ -667,9 +742,7 @@ class HybridDetector:
             raise ValueError(f"t: the hybrid decides from t = {st['start']:g} s on (its bank starts at "
                              f"{st['t_anchor']:g} s), but the record ends at {t[-1] if t.size else 'its start'} s")
         res = hybrid_bank(self.obs.system, t, y, observer=self.obs, t_anchor=st["t_anchor"], x0_sd=self.x0_sd,
-                          sigma_w=self.sigma, sigma_v=self.sigma, bias_rate=st["bias_rate"],
-                          reanchor_k=st["reanchor_k"], start=st["start"], q_inflation=st.get("q_inflation", 1.0),
-                          device=device)
+                          sigma_w=self.sigma, sigma_v=self.sigma, device=device, **bank_kwargs(st))
         ratio = res.glr / self.h
         live = t >= t[res.start] - 1e-12
         detected = live & (ratio.max(-1) > 1.0)
@@ -684,4 +757,5 @@ class HybridDetector:
                      if isolated[:, i].any()}
         return HybridDecisions(t=t, glr=res.glr, detected=detected, isolated=isolated, restart=res.cause > 0,
                                invalid=bad, detection_time=float(t[k[0]]) if k.size else None,
-                               isolation_times=iso_times, reanchors=res.reanchors)
+                               isolation_times=iso_times, reanchors=res.reanchors,
+                               held=held_spans(t, res.armed, res.start))

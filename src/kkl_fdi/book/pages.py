@@ -124,7 +124,7 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
             "hy_within2", "hy_within12", "hy_kkl", "hy_kkl_within2", "hy_smooth", "hy_smooth_ceiling",
             "hy_smooth_kkl", "hy_abrupt", "hy_abrupt_ceiling", "hy_abrupt_kkl", "hy_healthy", "hy_healthy_kkl",
             "hy_healthy_ceiling", "hy_prior_within2", "hy_prior_off", "hy_off", "hy_restarted", "hy_ff_restarted",
-            "hy_restart_kinds", "hy_tight")
+            "hy_restart_kinds", "hy_tight", "hy_settle_p", "hy_settle_max")
     if hs is None:
         for k in keys:
             glue(k, NOT_RUN)
@@ -142,6 +142,7 @@ def glue_hybrid(hs, hy, bench, kkl, system=None) -> None:
     values = {
         "hy_anchor": f"{HYBRID['t_anchor']:g}", "hy_anchor_sd": f"{sd[un].min():.2f}–{sd[un].max():.2f}",
         "hy_start": f"{HYBRID['start']:g}", "hy_monitored": f"{spec['t_end'] - HYBRID['start']:g}",
+        "hy_settle_p": f"{100 * HYBRID['settle_p']:g}", "hy_settle_max": f"{HYBRID['settle_max']:g}",
         "hy_monitored_all": f"{spec['t_end'] - spec['t_start']:g}",
         "hy_ff": int(bench["scenarios"]["kind"].eq("none").sum()),
         "hy_fa_upper": f"{100 * max(ci[1] for ci in fa['fa_95ci']):.0f}",
