@@ -45,4 +45,8 @@
     08_bank: {}
     09_benchmark:
       title: "FDI benchmark"
-      parameters: {label: rossler, kinds: [failure, bias, sigmoid, noise, sinusoid]}
+      # paper-hybrid-glr: the hybrid anchored on the paper's observer (issue 24's Rössler row, about 40 s of
+      # the build); paper-glr and paper-manifold are left out to pay for it: on this system the first decided
+      # as paper-cusum-r to the digit and the second detected less (the stop-38 build)
+      parameters: {label: rossler, kinds: [failure, bias, sigmoid, noise, sinusoid],
+                   methods: [paper, paper-cusum-r, ukf, ukf-cusum, bank, bank-cusum, paper-hybrid-glr]}
