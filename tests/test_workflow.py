@@ -419,6 +419,11 @@ def test_a_benchmark_run_with_banks_of_filters_is_split_into_more_jobs():
     assert J.bench_chunks(p, 5) == 2            # 330 records, about RECORDS_PER_JOB each
     assert J.bench_chunks(banks, 5) == 3        # one per seed: the most the split by seed allows
     assert J.bench_record_seconds(banks["methods"]) > 3 * J.bench_record_seconds(p["methods"])
+    # the Rössler system's bank (3 filters of 9 sigma points against 6 of 23) costs a fifth as much a record
+    small = J.bench_record_seconds(["ukf-cusum", "paper-hybrid-glr"], n_x=3, n_y=2) - J.RECORD_S
+    assert small == pytest.approx(J.BANK_RECORD_S * 27 / 138)
+    ross = [j for j in J.job_table().values() if j.kind == "bench_chunk" and j.params["label"] == "rossler"]
+    assert 1 < len(ross) <= 6
     chunks = [j for j in J.job_table().values() if j.kind == "bench_chunk" and j.params["label"] == "ceiling"]
     assert len(chunks) == 3 and len({j.records for j in chunks}) == 1
 

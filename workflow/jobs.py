@@ -366,7 +366,7 @@ def chain_jobs(chain: str, A: str, chain_title, raw: dict | None, spec: dict, pr
         yield Job(name=f"bench_{tag}_{label}_calib", kind="bench_calib", chain=chain, artifacts=A,
                   params=bp, reads=setup + models, writes=calib + hybrid,
                   records=int(merged["n_calib"])), where
-        n_jobs = bench_chunks(merged, n_y)
+        n_jobs = bench_chunks(merged, n_y, system.n_x)
         from kkl_fdi.benchmark import BenchmarkSpec
         n_rec = BenchmarkSpec.from_parameters(merged).n_records(n_y)
         chunks = []
@@ -542,21 +542,25 @@ def keys() -> dict:
 COST_KEYS = ("cost_seeds", "cost_fault_free")
 
 
-def bench_record_seconds(methods) -> float:
+def bench_record_seconds(methods, n_x: int = 10, n_y: int = 5) -> float:
     """The estimated seconds of one benchmark record for a run of ``methods`` (None: the default methods,
-    which run no bank of filters): RECORD_S, plus BANK_RECORD_S for each bank of filters it runs."""
+    which run no bank of filters): RECORD_S, plus BANK_RECORD_S for each bank of filters it runs, scaled by
+    the bank's model evaluations per sample against the main network's (n_y + 1 filters of 2(n_x + 1) + 1
+    sigma points each: 6 × 23). Measured on a paper-scale build: 0.28 s a record for the hybrid on the main
+    network, 0.035 s on the Rössler system (n_x = 3, n_y = 2), whose factor is 0.2."""
     from kkl_fdi.benchmark import ON_REQUEST
-    return RECORD_S + BANK_RECORD_S * sum(m in ON_REQUEST for m in (methods or []))
+    size = (n_y + 1) * (2 * (n_x + 1) + 1) / (6 * 23)
+    return RECORD_S + BANK_RECORD_S * size * sum(m in ON_REQUEST for m in (methods or []))
 
 
-def bench_chunks(params: dict, n_y: int) -> int:
+def bench_chunks(params: dict, n_y: int, n_x: int = 10) -> int:
     """How many chunk jobs a benchmark run is split into: jobs that cost about as much as RECORDS_PER_JOB
     records of a run without banks (a run with banks of filters, whose records cost several times more,
     gets more jobs), and never more jobs than seeds (records are split by their seed index)."""
     from kkl_fdi.benchmark import BenchmarkSpec
     spec = BenchmarkSpec.from_parameters(params)
     n = spec.n_records(n_y)
-    per_job = RECORDS_PER_JOB * RECORD_S / bench_record_seconds(spec.methods)
+    per_job = RECORDS_PER_JOB * RECORD_S / bench_record_seconds(spec.methods, n_x, n_y)
     return max(1, min(math.ceil(n / per_job), spec.n_seeds, spec.n_fault_free))
 
 
