@@ -46,7 +46,8 @@
     09_benchmark:
       title: "FDI benchmark"
       # paper-hybrid-glr: the hybrid anchored on the paper's observer (issue 24's Rössler row, about 40 s of
-      # the build); paper-glr and paper-manifold are left out to pay for it: on this system the first decided
-      # as paper-cusum-r to the digit and the second detected less (the stop-38 build)
+      # the build); paper-glr and paper-manifold are left out to pay for it: on this system the first made
+      # paper-cusum-r's decision on 99.8 % of records and multipliers (86.0 against 85.8 % of the faults
+      # detected at ×1), and the second detected less (the stop-38 build)
       parameters: {label: rossler, kinds: [failure, bias, sigmoid, noise, sinusoid],
                    methods: [paper, paper-cusum-r, ukf, ukf-cusum, bank, bank-cusum, paper-hybrid-glr]}
