@@ -45,18 +45,20 @@ def main():
     spec.methods = ["ceiling"]
     decs.append(run_benchmark(obs.system, {"geometry": obs}, spec, saved["dt"], progress=False)["decisions"])
     print(f"ceiling: {time.perf_counter() - t0:.0f} s")
-    for name, over in rows:
+    try:                # the benchmark reads its settings from rules.HYBRID: set each row's, then restore them
+        for name, over in rows:
+            rules.HYBRID.clear()
+            rules.HYBRID.update({k: v for k, v in {**base, **over}.items() if v is not None})
+            spec = spec_from_dict(saved["spec"])
+            spec.methods = ["hybrid-glr"]
+            t0 = time.perf_counter()
+            d = run_benchmark(obs.system, {"geometry": obs}, spec, saved["dt"], progress=False)["decisions"]
+            d = d.assign(method=d["method"].replace({"hybrid-glr": f"hybrid-glr ({name})"}))
+            print(f"{name}: {time.perf_counter() - t0:.0f} s")
+            decs.append(d)
+    finally:
         rules.HYBRID.clear()
-        rules.HYBRID.update({k: v for k, v in {**base, **over}.items() if v is not None})
-        spec = spec_from_dict(saved["spec"])
-        spec.methods = ["hybrid-glr"]
-        t0 = time.perf_counter()
-        d = run_benchmark(obs.system, {"geometry": obs}, spec, saved["dt"], progress=False)["decisions"]
-        d = d.assign(method=d["method"].replace({"hybrid-glr": f"hybrid-glr ({name})"}))
-        print(f"{name}: {time.perf_counter() - t0:.0f} s")
-        decs.append(d)
-    rules.HYBRID.clear()
-    rules.HYBRID.update(base)
+        rules.HYBRID.update(base)
     dec = pd.concat(decs, ignore_index=True)
     ff = dec[dec["kind"] == "none"]
     print("\nfault-free evaluation runs with an alarm, per threshold multiplier:")

@@ -473,8 +473,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
             broken = broken | (info_m != 0) | ~torch.isfinite(d2)
             N_w, nu_w = ring.sum(-1)[idx], ring_n.sum(-1)[idx]
             full = n_upd >= W
-            a = 2.0 / (9.0 * nu_w.clamp(min=1.0))
-            q_w = nu_w * (1.0 - a + z_lock * a.sqrt()) ** 3                          # χ²_ν quantile
+            q_w = _chi2_quantile(nu_w, z_lock)
             incons = full & (N_w > q_w)
             far = d2 > reanchor_k ** 2
             if z_settle is not None:    # a held bank is re-anchored on inconsistency alone, once per hold
@@ -507,8 +506,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                 armed = ~none
             else:       # the nominal filter consistent over a full window, or the deadline passed
                 N0, n0 = ring.sum(-1)[rec0], ring_n.sum(-1)[rec0]
-                a0 = 2.0 / (9.0 * n0.clamp(min=1.0))
-                settled = (n_upd >= W) & (N0 <= n0 * (1.0 - a0 + z_settle * a0.sqrt()) ** 3)
+                settled = (n_upd >= W) & (N0 <= _chi2_quantile(n0, z_settle))
                 armed = armed | settled | (k - since >= S_max)
                 retried = retried & ~armed
             g = torch.where(armed[:, None], torch.clamp(g + lam, min=0.0), g)
@@ -542,6 +540,13 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                      "armed"):
             setattr(out, name, getattr(out, name)[0])
     return out
+
+
+def _chi2_quantile(nu, z: float):
+    """The χ²_ν quantile at the standard normal quantile ``z`` (tensor ν ≥ 0; ν < 1 counts as 1), by
+    Wilson–Hilferty's approximation ν(1 − a + z√a)³ with a = 2/(9ν): the lock test's and the settling gate's."""
+    a = 2.0 / (9.0 * nu.clamp(min=1.0))
+    return nu * (1.0 - a + z * a.sqrt()) ** 3
 
 
 def _process_noise(N, n, q_state, q_bias, like):
