@@ -102,7 +102,15 @@ GLR maxima, delays and isolations to the digits printed (the steps are short aga
 curvature, so the unscented transform's second-order terms hardly matter).
 
 All filters of all records run in lock-step, batched with torch in float64 on the CPU or a CUDA device
-(:func:`kkl_fdi.utils.default_device`).
+(:func:`kkl_fdi.utils.default_device`). For one record that is torch's dispatch of some hundred small operations
+per sample, whatever the arithmetic. So the EKF also has a compiled engine (``engine``; :mod:`kkl_fdi._bank_numba`,
+numba, the book's Kuramoto and Rössler models), the same algorithm per record and per sample, equal to the torch
+EKF bank to rounding (tests/test_hybrid_numba.py). Measured with ``perf/hybrid_speed.py`` (one thread, one
+fault-free record of 5 min, the shipped observer, in one run, on a Zen 5 EPYC): the compiled EKF bank at
+2.6·10⁴ samples/s (39 µs per sample), the torch UKF bank at 1.3·10³ and the torch EKF bank at 2.9·10²; with the
+KKL estimate, the hybrid end to end at 0.21× the speed of ``cusum-r`` (1.1·10⁵ samples/s in that run). The
+arithmetic of six 11-state EKFs with the RK4 step's exact Jacobian is most of the 39 µs, so the issue's goal of
+10⁵ samples/s offline is missed about 4.5×, while a compiled online step would fit its 50 µs.
 
 Where it is used: the benchmark's ``hybrid-glr`` (anchored on the geometry observer) and ``hybrid-prior``
 (the same bank from the prior, :func:`prior_start`) rows, with the settings
@@ -125,6 +133,8 @@ from .utils import default_device, time_steps
 METHOD = "hybrid-glr"
 #: The predictions the bank offers (see the module docstring).
 FILTERS = ("ukf", "ekf")
+#: The engines that run the bank (:func:`hybrid_bank`'s ``engine``).
+ENGINES = ("auto", "torch", "numba")
 #: Restart causes, in :class:`Reanchor` and :attr:`HybridResult.cause`'s codes 1 and 2.
 CAUSES = ("lock", "covariance")
 #: The settings of :func:`hybrid_bank` that a saved calibration or :data:`kkl_fdi.benchmark.HYBRID` carries
@@ -268,7 +278,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                 reanchor_k: float = 8.0, lock_window: float = 1.0, lock_p: float = 1e-4,
                 lead_glr: float = 5.0, start: float | None = None, q_inflation: float = 1.0,
                 settle_p: float | None = None, settle_max: float = 3.0,
-                filter: str = "ukf", device=None, jitter: float = 1e-10) -> HybridResult:
+                filter: str = "ukf", engine: str = "auto", device=None, jitter: float = 1e-10) -> HybridResult:
     """Run the hybrid bank (module docstring) on records ``y`` (B, T, n_y) or (T, n_y) sampled on ``t``.
 
     ``x_hat`` (B, T, n_x): the KKL estimate (:meth:`kkl_fdi.observer.KKLObserver.estimate`), or
@@ -283,7 +293,9 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     docstring): the CUSUM of a record runs only once its nominal filter is consistent, at most
     ``settle_max`` after the start or a restart.
     ``sigma_w``, ``sigma_v``: the process and measurement noise levels; ``bias_rate``: the bias
-    random walk; ``filter``: ``"ukf"`` or ``"ekf"``.
+    random walk; ``filter``: ``"ukf"`` or ``"ekf"``. ``engine``: ``"torch"`` (batched, CPU or CUDA), ``"numba"``
+    (the EKF compiled per record, :mod:`kkl_fdi._bank_numba`; the book's own models only) or ``"auto"``: numba
+    for the EKF on the CPU where it can run, else torch.
 
     Everything is checked before any computation: a ``ValueError`` names the parameter.
     """
@@ -309,6 +321,14 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     settle_max = _positive("settle_max", settle_max)
     if filter not in FILTERS:
         raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
+    if engine not in ENGINES:
+        raise ValueError(f"engine: unknown engine {engine!r}; choose one of {ENGINES}")
+    from . import _bank_numba
+    if engine == "numba" and filter != "ekf":
+        raise ValueError(f"engine: the numba engine runs the EKF only, got filter={filter!r}")
+    if engine == "numba" and not _bank_numba.available(system):
+        raise ValueError(f"engine: the numba engine has no compiled model of the system {system.name!r} "
+                         "(or numba is not installed); use engine='torch'")
     jitter = _positive("jitter", jitter)   # > 0: the nominal filter's bias has variance jitter only
     n_x, n_y = system.n_x, system.n_y
     P_kkl = _kkl_covariance(n_x, x0_sd, P0)
@@ -352,6 +372,10 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         raise ValueError("x_hat: the KKL estimate must be finite from t_anchor on")
 
     dev = default_device(device)
+    if engine == "numba" or (engine == "auto" and filter == "ekf" and dev.type == "cpu"
+                             and _bank_numba.available(system)):
+        return _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settle, P_kkl, sigma_v,
+                              sigma_w, bias_rate, q_inflation, reanchor_k, lead_glr, jitter, squeeze)
     dd = dict(dtype=torch.float64, device=dev)
     B, T, H, n = y.shape[0], t.size, n_y + 1, n_x + 1
     BH = B * H
@@ -540,6 +564,44 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                      "armed"):
             setattr(out, name, getattr(out, name)[0])
     return out
+
+
+def _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settle, P_kkl, sigma_v, sigma_w,
+                   bias_rate, q_inflation, reanchor_k, lead_glr, jitter, squeeze) -> HybridResult:
+    """:func:`hybrid_bank`'s EKF bank in compiled code (:mod:`kkl_fdi._bank_numba`), on checked inputs."""
+    from . import _bank_numba as nb
+    code, om, A, kap, pr = nb.model_spec(system)
+    n_x, n_y = system.n_x, system.n_y
+    B, T, H, n = y.shape[0], t.size, n_y + 1, n_x + 1
+    meas = np.asarray(system.measured, dtype=np.int64)
+    per = periodic_coordinates(system)
+    unmeasured = [j for j in range(n_x) if j not in system.measured] or list(range(n_x))
+    un = np.asarray(unmeasured, dtype=np.int64)
+    bad = invalid_readings(y)
+    P_anchor = np.zeros((H, n, n))
+    P_anchor[:, :n_x, :n_x] = P_kkl
+    P_anchor[:, n_x, n_x] = jitter
+    P_anchor[1:, n_x, n_x] += bias_rate ** 2 * 1.0
+    out = {"glr": np.zeros((B, T, n_y)), "llr": np.zeros((B, T, n_y)), "loglik": np.zeros((B, T, H)),
+           "nis": np.zeros((B, T)), "distance": np.zeros((B, T)), "window_nis": np.zeros((B, T)),
+           "tested": np.zeros((B, T), dtype=np.int8), "cause": np.zeros((B, T), dtype=np.int8),
+           "armed": np.zeros((B, T), dtype=np.bool_), "x_nominal": np.full((B, T, n_x), np.nan)}
+    nb._records(code, om, A, kap, pr, np.ascontiguousarray(np.where(bad, 0.0, y)), np.ascontiguousarray(~bad),
+                np.ascontiguousarray(x_hat, dtype=np.float64), np.asarray(dts, dtype=np.float64), meas,
+                np.ascontiguousarray(per[meas]), un, np.ascontiguousarray(per[un]),
+                np.ascontiguousarray(P_kkl[np.ix_(un, un)]), P_anchor, sigma_v ** 2, q_inflation * sigma_w ** 2,
+                jitter, bias_rate ** 2, W, k_a, k_s, z_lock, np.nan if z_settle is None else z_settle, S_max,
+                reanchor_k ** 2, lead_glr, out["glr"], out["llr"], out["loglik"], out["nis"], out["distance"],
+                out["window_nis"], out["tested"], out["cause"], out["armed"], out["x_nominal"])
+    cause = out.pop("cause")
+    events = [Reanchor(int(b), int(k), float(t[k]), CAUSES[int(cause[b, k]) - 1])
+              for k, b in sorted((k, b) for b, k in zip(*np.nonzero(cause)))]
+    res = HybridResult(t=t, anchor=k_a, cause=cause, reanchors=events, start=k_s, **out)
+    if squeeze:
+        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested",
+                     "armed"):
+            setattr(res, name, getattr(res, name)[0])
+    return res
 
 
 def _chi2_quantile(nu, z: float):
