@@ -8,6 +8,7 @@ the matched operating point (the smallest multiplier with none), and there the c
 the ceiling's time to detection, detection / isolation of smooth and abrupt faults, and the bank's restarts.
 
     python perf/hybrid_settle.py --artifacts _build/artifacts [--settle 0.2,3 0.05,3] [--threads 1]
+                                 [--filter ekf]
 
 About 2 minutes per row and 2 for the ceiling on one thread of this 2-core machine.
 """
@@ -26,6 +27,8 @@ def main():
     ap.add_argument("--artifacts", required=True, help="a built book's _build/artifacts folder")
     ap.add_argument("--settle", nargs="+", default=["0.2,3"], help="settle_p,settle_max rows (off is always run)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--filter", default=None, choices=("ukf", "ekf"),
+                    help="the bank's prediction in every hybrid row (default: the benchmark's, rules.HYBRID)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from kkl_fdi import benchmark as bm
@@ -37,6 +40,8 @@ def main():
     saved = json.loads((root / "benchmark" / "ceiling.json").read_text())
     obs = KKLObserver.load(root / "observers" / "geometry")
     base = dict(rules.HYBRID)
+    if a.filter:
+        base["filter"] = a.filter
     rows = [("off", {"settle_p": None})] + [
         (f"settle_p {p}, settle_max {m} s", {"settle_p": float(p), "settle_max": float(m)})
         for p, m in (r.split(",") for r in a.settle)]

@@ -22,6 +22,11 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
+def test_the_compiled_bank_clips_the_nis_as_the_lock_test_does():
+    from kkl_fdi.hybrid import NIS_CLIP
+    assert nb.NIS_CLIP == NIS_CLIP
+
+
 def _same(a, b):
     """The compiled bank gives the torch bank's every output, to rounding, and the same restarts."""
     for name in FIELDS:

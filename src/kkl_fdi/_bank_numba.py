@@ -18,13 +18,14 @@ import math
 
 import numpy as np
 
-from .hybrid import NIS_CLIP
-
 try:                                   # numba is a dependency; without it the torch engine still works
     from numba import njit
 except ImportError:                    # pragma: no cover - exercised only where numba is missing
     njit = None
 
+#: The lock test's cap on one sample's NIS, in units of its valid readings: :data:`kkl_fdi.hybrid.NIS_CLIP`
+#: (the same number; not imported, since hybrid imports this module; tests/test_hybrid_numba.py checks).
+NIS_CLIP = 2.0
 #: Compiled models: (code, name).
 KURAMOTO_AUTHORS, KURAMOTO_PRINTED, ROSSLER = 0, 1, 2
 

@@ -139,7 +139,7 @@ ENGINES = ("auto", "torch", "numba")
 CAUSES = ("lock", "covariance")
 #: The settings of :func:`hybrid_bank` that a saved calibration or :data:`kkl_fdi.benchmark.HYBRID` carries
 #: besides the anchor's time (:func:`bank_kwargs`).
-BANK_SETTINGS = ("start", "reanchor_k", "bias_rate", "q_inflation", "settle_p", "settle_max")
+BANK_SETTINGS = ("start", "reanchor_k", "bias_rate", "q_inflation", "settle_p", "settle_max", "filter")
 #: The lock test's cap on one sample's NIS, in units of its number of valid readings (module docstring).
 NIS_CLIP = 2.0
 
@@ -323,12 +323,15 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
     if engine not in ENGINES:
         raise ValueError(f"engine: unknown engine {engine!r}; choose one of {ENGINES}")
-    from . import _bank_numba
     if engine == "numba" and filter != "ekf":
         raise ValueError(f"engine: the numba engine runs the EKF only, got filter={filter!r}")
-    if engine == "numba" and not _bank_numba.available(system):
-        raise ValueError(f"engine: the numba engine has no compiled model of the system {system.name!r} "
-                         "(or numba is not installed); use engine='torch'")
+    compiled = False
+    if filter == "ekf" and engine != "torch":      # numba is imported only where it may run (0.5–1 s)
+        from . import _bank_numba
+        compiled = _bank_numba.available(system)
+        if engine == "numba" and not compiled:
+            raise ValueError(f"engine: the numba engine has no compiled model of the system {system.name!r} "
+                             "(or numba is not installed); use engine='torch'")
     jitter = _positive("jitter", jitter)   # > 0: the nominal filter's bias has variance jitter only
     n_x, n_y = system.n_x, system.n_y
     P_kkl = _kkl_covariance(n_x, x0_sd, P0)
@@ -372,8 +375,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         raise ValueError("x_hat: the KKL estimate must be finite from t_anchor on")
 
     dev = default_device(device)
-    if engine == "numba" or (engine == "auto" and filter == "ekf" and dev.type == "cpu"
-                             and _bank_numba.available(system)):
+    if compiled and (engine == "numba" or dev.type == "cpu"):
         return _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settle, P_kkl, sigma_v,
                               sigma_w, bias_rate, q_inflation, reanchor_k, lead_glr, jitter, squeeze)
     dd = dict(dtype=torch.float64, device=dev)
