@@ -98,8 +98,14 @@ one batched model call on 2n + 1 points, while the Jacobian of a model given onl
 costs several times that. Measured with ``perf/hybrid.py`` (one CPU thread, 8 records of 10 s, in one
 run): the UKF bank runs at 0.9–1.1× the speed of the ceiling's :func:`kkl_fdi.ukf.bias_bank`, the EKF
 bank at 0.12–0.23×, on the Kuramoto network and the Rössler system alike, and the two give the same
-GLR maxima, delays and isolations to the digits printed (the steps are short against the model's
-curvature, so the unscented transform's second-order terms hardly matter).
+GLR maxima, delays and isolations to the digits printed on those records, whose anchor is 0.05 rad off.
+From a real observer's anchor they differ. On the ceiling benchmark's records, anchored on the geometry
+observer (0.3–0.7 rad of error per unmeasured phase at 2 s), with each row calibrated and evaluated on that
+run's records (``perf/hybrid_settle.py --filter``, settling gate on; one build's records, two runs): the UKF
+hybrid has its matched operating point at ×1.75, 17 of 18 cells within 2× of the ceiling's delay, 100 / 100 %
+of smooth faults and 1 of 270 faulty records with a healthy sensor isolated; the EKF hybrid ×5, 4 of 18,
+93 / 84 % and 23 of 248. A filter linearised 1–2 rad from the truth is not the unscented one. So the benchmark
+and the front door keep the UKF.
 
 All filters of all records run in lock-step, batched with torch in float64 on the CPU or a CUDA device
 (:func:`kkl_fdi.utils.default_device`). For one record that is torch's dispatch of some hundred small operations
@@ -110,7 +116,8 @@ fault-free record of 5 min, the shipped observer, in one run, on a Zen 5 EPYC): 
 2.6·10⁴ samples/s (39 µs per sample), the torch UKF bank at 1.3·10³ and the torch EKF bank at 2.9·10²; with the
 KKL estimate, the hybrid end to end at 0.21× the speed of ``cusum-r`` (1.1·10⁵ samples/s in that run). The
 arithmetic of six 11-state EKFs with the RK4 step's exact Jacobian is most of the 39 µs, so the issue's goal of
-10⁵ samples/s offline is missed about 4.5×, while a compiled online step would fit its 50 µs.
+10⁵ samples/s offline is missed about 4.5×, while a compiled online step would fit its 50 µs. The EKF's
+detection falls short of the UKF's (above), so this engine is a measured step, not yet the detector's.
 
 Where it is used: the benchmark's ``hybrid-glr`` (anchored on the geometry observer) and ``hybrid-prior``
 (the same bank from the prior, :func:`prior_start`) rows, with the settings
