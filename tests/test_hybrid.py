@@ -685,3 +685,32 @@ def test_invalid_readings_are_a_fault_of_their_sensor_not_a_silent_no_fault(hybr
     res = det.run(case["t"], y)
     assert res.detection_time == case["t"][case["t"] >= 6.0][0]          # the first invalid sample
     assert 2 in res.isolation_times and res.isolated[case["t"] >= 6.0, 1].all()
+
+
+class Spy(Linear):
+    """Records torch's thread count at each evaluation of the model."""
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.threads = set()
+
+    def f_torch(self, x):
+        self.threads.add(torch.get_num_threads())
+        return super().f_torch(x)
+
+
+@pytest.mark.parametrize("records, inside", [(1, {1}), (33, {2})])
+def test_a_small_batch_runs_on_one_thread_and_the_callers_setting_is_restored(records, inside):
+    """One thread for a few records (a second only spins on tensors this small); a large batch keeps the
+    caller's threads; either way the caller's setting is back afterwards."""
+    spy = Spy(LIN.A, LIN.measured)
+    t = np.arange(40) * 0.01
+    x, y = simulate_linear(spy, t, np.array([1.0, 0.0, 0.5]), 0.02, 0)
+    torch.set_num_threads(2)
+    try:
+        hybrid_bank(spy, t, np.repeat(y[None], records, 0), np.repeat(x[None], records, 0) + 0.01, t_anchor=0.0,
+                    x0_sd=0.05, device="cpu")
+        assert spy.threads == inside
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)

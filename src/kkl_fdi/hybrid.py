@@ -280,6 +280,40 @@ def _kkl_estimate(system, t, y, x_hat, observer):
     return observer.estimate(t, held).x_hat
 
 
+#: A bank of at most this many records runs its torch loop on one CPU thread (:func:`_small_batches_one_thread`).
+ONE_THREAD_RECORDS = 32
+
+
+def _small_batches_one_thread(fn):
+    """Run ``fn`` (:func:`hybrid_bank`) with one torch thread on the CPU when its batch has at most
+    :data:`ONE_THREAD_RECORDS` records, restoring the caller's setting after. Each sample's tensors are then a few
+    thousand numbers, which a second thread cannot share out: it spins. On the 2-core machine with a book build
+    beside it, one 12-s record through the shipped observer's hybrid took 51 s of CPU (64 s with a gap of
+    missing readings) with torch's default of 2 threads, and 1.5 s with one; ``kkl-fdi detect --method
+    hybrid-glr`` took about 18 min on a 30-s record that way. The benchmark's jobs set their threads themselves,
+    and a large batch keeps the caller's."""
+    import functools
+
+    @functools.wraps(fn)
+    def run(system, t, y, *args, **kw):
+        import torch
+        B = np.shape(y)[0] if np.ndim(y) == 3 else 1
+        try:
+            cpu = default_device(kw.get("device")).type == "cpu"
+        except Exception:          # a bad device: fn names it
+            cpu = False
+        n = torch.get_num_threads()
+        if not (cpu and B <= ONE_THREAD_RECORDS and n > 1):
+            return fn(system, t, y, *args, **kw)
+        torch.set_num_threads(1)
+        try:
+            return fn(system, t, y, *args, **kw)
+        finally:
+            torch.set_num_threads(n)
+    return run
+
+
+@_small_batches_one_thread
 def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=None, observer=None,
                 sigma_w: float = 0.02, sigma_v: float = 0.02, bias_rate: float = 0.05,
                 reanchor_k: float = 8.0, lock_window: float = 1.0, lock_p: float = 1e-4,
