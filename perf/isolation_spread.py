@@ -7,7 +7,11 @@ this one run, for today's rule and for a single-fault alternative computed from 
   their thresholds is isolated (a single-fault hypothesis, with no model of how a fault spreads);
 * **leader, then re-based** (``cusum-r`` only): the first leader, and then a sensor j only when a CUSUM of
   r_j against its own level just after that first isolation (what the first fault spreads into it, over
-  ``HOLD_S``) crosses h_j: a second fault must add evidence beyond the first's spread.
+  ``HOLD_S``) crosses h_j: a second fault must add evidence beyond the first's spread;
+* **hybrid window** (``cusum-r`` only): the detector's first alarm decides when, and the hybrid's bank on a
+  window around it decides which sensor (:func:`kkl_fdi.hybrid.window_isolation`, ``--look``, ``--horizon``,
+  ``--skip``, ``--bias-sd``), with the observer folder's saved hybrid calibration: one sensor per record, or
+  none when no single bias explains the readings better than no fault.
 
 Records: the benchmark's grid (:mod:`kkl_fdi.benchmark.grid`) at σ = ``--sigma``, ``--seeds`` records per
 (kind, sensor, magnitude), the paper's kinds by default, and the paper's five Fig. 2 cases, two of which
@@ -16,6 +20,7 @@ second. For each rule: the faulty records in which a healthy sensor is isolated,
 isolated sensor is the faulty one, and those whose faulty sensor is never isolated within the window.
 
     python perf/isolation_spread.py [--model DIR] [--method cusum-r] [--seeds 2] [--sigma 0.02]
+                                    [--look 5] [--horizon 2] [--skip 1] [--bias-sd 1]
 """
 import argparse
 import time
@@ -26,6 +31,7 @@ import pandas as pd
 from kkl_fdi.benchmark.grid import PAPER_KINDS, BenchmarkSpec, fault_class, scenarios, simulate_records
 from kkl_fdi.faults import FIG2_CASES, make_faults, onsets
 from kkl_fdi.fdi import Detector
+from kkl_fdi.hybrid import window_isolation
 from kkl_fdi.observer import KKLObserver
 from kkl_fdi.scenario import simulate_case
 
@@ -96,7 +102,19 @@ def score(iso: dict, faulty: set) -> dict:
 
 
 RULES = ("today", "leader", "leader, then re-based", "leader, then proportional")
+HYBRID_RULE = "hybrid window"
 HOLD_S = 1.0     # the re-based rule's window for the spread level (s)
+
+
+def first_alarm(t, res, t_from: float, t_until: float):
+    """The detector's first alarm time in [t_from, t_until], or None."""
+    k = np.flatnonzero(res.detected & (t >= t_from) & (t <= t_until))
+    return float(t[k[0]]) if k.size else None
+
+
+def named(iso) -> dict:
+    """{sensor: time} of :func:`kkl_fdi.hybrid.window_isolation`'s answer for one record ({} when none)."""
+    return {} if iso is None or iso["sensor"] is None else {iso["sensor"]: iso["time"]}
 
 
 def decide(det, t, res, q, t_from, t_until, rule) -> dict:
@@ -115,6 +133,10 @@ def main():
     ap.add_argument("--method", default="cusum-r", choices=["cusum-r", "paper"])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--sigma", type=float, default=0.02)
+    ap.add_argument("--look", type=float, default=5.0, help="hybrid window: seconds before the alarm")
+    ap.add_argument("--horizon", type=float, default=2.0, help="hybrid window: seconds after the alarm")
+    ap.add_argument("--skip", type=float, default=1.0, help="hybrid window: seconds after its anchor left out")
+    ap.add_argument("--bias-sd", type=float, default=1.0, help="hybrid window: the biases' prior sd")
     a = ap.parse_args()
     if a.model is None:
         from kkl_fdi.cli import shipped_observer
@@ -130,14 +152,29 @@ def main():
     sim_s = time.perf_counter() - t0
     out = []
     t0 = time.perf_counter()
+    results = []
     for b, row in rows.iterrows():
         res = det.run(t, y[b])
+        results.append(res)
         q = ratios(det, res)
         for rule in RULES:
             iso = decide(det, t, res, q, row["onset"], row["onset"] + spec.window, rule)
             out.append({"kind": row["kind"], "class": fault_class(row) or "small bias", "rule": rule,
                         **score(iso, {int(row["sensor"])})})
     det_s = time.perf_counter() - t0
+    hy = None
+    if a.method == "cusum-r":
+        hy = Detector.from_saved(a.model, method="hybrid-glr", obs=obs)
+        t0 = time.perf_counter()
+        al = [first_alarm(t, res, o, o + spec.window) for res, o in zip(results, rows["onset"])]
+        isos = window_isolation(hy, t, y, np.stack([r.x_hat for r in results]), al, a.look, a.horizon, a.skip,
+                                a.bias_sd)
+        for (_, row), iso in zip(rows.iterrows(), isos):
+            out.append({"kind": row["kind"], "class": fault_class(row) or "small bias", "rule": HYBRID_RULE,
+                        **score(named(iso), {int(row["sensor"])})})
+        print(f"{HYBRID_RULE} ({a.look:g} s before the alarm, {a.horizon:g} s after, bias prior sd {a.bias_sd:g}): "
+              f"{time.perf_counter() - t0:.1f} s for {sum(x is not None for x in al)} windows; no sensor named "
+              f"after {sum(1 for i in isos if i is not None and i['sensor'] is None)} alarms")
     d = pd.DataFrame(out)
     print(f"model {a.model}, method {a.method}, σ = {a.sigma:g}: {len(rows)} faulty records "
           f"(simulated in {sim_s:.1f} s, decided in {det_s:.1f} s)")
@@ -158,6 +195,12 @@ def main():
             s = score(iso, set(on))
             line.append(f"{rule}: {s['isolated'] or 'none'}" + (" (misses a faulty sensor)" if s["faulty_missed"]
                                                                 else ""))
+        if hy is not None:
+            al = [first_alarm(sim["t"], res, min(on.values()), sim["t"][-1])]
+            s = score(named(window_isolation(hy, sim["t"], sim["y"], res.x_hat, al, a.look, a.horizon, a.skip,
+                                             a.bias_sd)[0]), set(on))
+            line.append(f"{HYBRID_RULE}: {s['isolated'] or 'none'}" + (" (misses a faulty sensor)"
+                                                                       if s["faulty_missed"] else ""))
         print(f"  case ({case}), faulty {sorted(on)}: " + "; ".join(line))
 
 

@@ -314,6 +314,9 @@ def good_args():
     ({"settle_p": "often"}, "settle_p"),
     ({"settle_max": 0.0}, "settle_max"),
     ({"settle_max": np.nan}, "settle_max"),
+    ({"bias_sd": 0.0}, "bias_sd"),
+    ({"bias_sd": -0.1}, "bias_sd"),
+    ({"engine": "gpu"}, "engine"),
     ({"start": 0.5}, "start"),
     ({"start": -1.0}, "start"),
     ({"start": 0.05}, "start"),          # before the anchor (0.1 s): no filter runs there yet
@@ -714,3 +717,90 @@ def test_a_small_batch_runs_on_one_thread_and_the_callers_setting_is_restored(re
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(1)
+
+
+def test_a_bias_present_at_the_anchor_is_isolated_with_either_bias_prior():
+    """A bias of 0.5 rad on sensor 2 from the start, which the KKL estimate follows: the summed log-likelihood
+    ratios over the first second after the anchor name sensor 2 with the default prior on the biases (sd 0.05)
+    and with ``bias_sd`` = 1, and the prior acts (the evidence differs)."""
+    s = kuramoto()
+    rec = simulate_case(s, [{"kind": "bias", "sensor": 2, "onset": 0.0, "magnitude": 0.5}], sigma=0.02, seed=9,
+                        t_end=3.0)
+    x_hat = rec["x"] + np.random.default_rng(3).normal(0.0, 0.05, rec["x"].shape)
+    x_hat[:, 1] += 0.5                       # the KKL follows the biased reading
+    k_a, k_end = 40, 40 + 130
+    ev = [hybrid_bank(s, rec["t"], rec["y"], x_hat, t_anchor=rec["t"][k_a], x0_sd=0.05, **kw).llr[k_a:k_end].sum(0)
+          for kw in ({}, {"bias_sd": 1.0})]
+    assert [int(np.argmax(e)) for e in ev] == [1, 1]
+    assert abs(ev[0][1] - ev[1][1]) > 1.0
+
+
+# --------------------------------------------------------------------------- isolation after an alarm
+@pytest.fixture(scope="module")
+def shipped_windows():
+    """The shipped observer's hybrid, and four records of 16 s: an abrupt bias on sensor 4 at 10 s, a slow drift
+    on sensor 2 from 8 s (which the KKL residual loses), and two fault-free ones, with the KKL estimate."""
+    from kkl_fdi.cli import shipped_observer
+    from kkl_fdi.fdi import Detector
+    hy = Detector.from_saved(shipped_observer(), method="hybrid-glr")
+    obs, dt = hy.obs, float(hy.obs.meta["dt"])
+    faults = [[{"kind": "bias", "sensor": 4, "onset": 10.0, "magnitude": 0.5}],
+              [{"kind": "drift", "sensor": 2, "onset": 8.0, "magnitude": 0.05}], [], []]
+    recs = [simulate_case(obs.system, f, sigma=0.02, seed=40 + i, t_end=16.0, dt=dt) for i, f in enumerate(faults)]
+    t = recs[0]["t"]
+    y = np.stack([r["y"] for r in recs])
+    return hy, t, y, np.stack([obs.estimate(t, r["y"]).x_hat for r in recs])
+
+
+def test_window_isolation_names_the_faulty_sensor_and_none_after_a_false_alarm(shipped_windows):
+    """An alarm 50 ms after the bias, one 6 s after the drift began (its window starts with the fault present),
+    one on a fault-free record (a false alarm: no single bias explains it, so no sensor is named), none on the
+    last record."""
+    from kkl_fdi.hybrid import window_isolation
+    hy, t, y, x_hat = shipped_windows
+    out = window_isolation(hy, t, y, x_hat, [10.05, 14.0, 12.0, None])
+    assert [o and o["sensor"] for o in out] == [4, 2, None, None]
+    assert out[0]["anchor"] == pytest.approx(5.05, abs=0.01) and out[0]["time"] == pytest.approx(12.05, abs=0.01)
+    assert out[1]["time"] == t[-1] and out[1]["anchor"] == pytest.approx(9.0, abs=0.01)   # kept inside the record
+    assert max(out[2]["evidence"]) < 0
+    for o in out[:2]:
+        e = sorted(o["evidence"])
+        assert e[-1] > 3 * e[-2], "the faulty sensor's evidence dominates"
+
+
+def test_window_isolation_reads_nothing_before_its_window(shipped_windows):
+    from kkl_fdi.hybrid import window_isolation
+    hy, t, y, x_hat = shipped_windows
+    a = window_isolation(hy, t, y[:1], x_hat[:1], [10.05])
+    k0 = int(np.searchsorted(t, a[0]["anchor"] - 1e-9))
+    y2, x2 = y[:1].copy(), x_hat[:1].copy()
+    y2[:, :k0], x2[:, :k0] = 1e300, np.nan
+    assert window_isolation(hy, t, y2, x2, [10.05]) == a
+
+
+@pytest.mark.parametrize("change, name", [
+    ({"look": 0.0}, "look"), ({"bias_sd": -1.0}, "bias_sd"), ({"horizon": np.nan}, "horizon"),
+    ({"skip": 8.0}, "skip"), ({"alarms": [10.0]}, "alarms"), ({"alarms": [10.0, 99.0]}, "alarms"),
+    ({"t_cut": 600}, "t"), ({"t_jitter": True}, "t"), ({"x_shape": True}, "x_hat"),
+])
+def test_window_isolation_refuses_bad_input_by_name(shipped_windows, monkeypatch, change, name):
+    from kkl_fdi import hybrid
+    hy, t, y, x_hat = shipped_windows
+    y, x_hat = y[:2], x_hat[:2]
+    monkeypatch.setattr(hybrid, "hybrid_bank", lambda *a, **k: pytest.fail("computed before refusing"))
+    kw = {"alarms": [10.05, None], **{k: v for k, v in change.items() if not k.startswith(("t_", "x_"))}}
+    if "t_cut" in change:
+        t, y, x_hat = t[:change["t_cut"]], y[:, :change["t_cut"]], x_hat[:, :change["t_cut"]]
+    if "t_jitter" in change:
+        t = t + np.where(np.arange(t.size) % 2, 1e-4, 0.0)
+    if "x_shape" in change:
+        x_hat = x_hat[:, :, :3]
+    with pytest.raises(ValueError, match=f"^{name}:"):
+        hybrid.window_isolation(hy, t, y, x_hat, **kw)
+
+
+def test_window_isolation_without_an_alarm_computes_nothing(shipped_windows, monkeypatch):
+    from kkl_fdi import hybrid
+    hy, t, y, x_hat = shipped_windows
+    monkeypatch.setattr(hybrid, "hybrid_bank", lambda *a, **k: pytest.fail("no alarm, no bank"))
+    assert hybrid.window_isolation(hy, t, y, x_hat, [None] * 4) == [None] * 4

@@ -60,10 +60,10 @@ def _kuramoto_case():
     return s, t, y, x_hat
 
 
-@pytest.mark.parametrize("settle_p", [None, 0.2])
-def test_the_compiled_bank_is_the_torch_ekf_bank_on_the_kuramoto_network(settle_p):
+@pytest.mark.parametrize("settle_p, bias_sd", [(None, None), (0.2, None), (0.2, 1.0)])
+def test_the_compiled_bank_is_the_torch_ekf_bank_on_the_kuramoto_network(settle_p, bias_sd):
     s, t, y, x_hat = _kuramoto_case()
-    kw = dict(t_anchor=1.0, x0_sd=0.05, start=1.5, settle_p=settle_p, settle_max=1.0, filter="ekf")
+    kw = dict(t_anchor=1.0, x0_sd=0.05, start=1.5, settle_p=settle_p, settle_max=1.0, filter="ekf", bias_sd=bias_sd)
     a = hybrid_bank(s, t, y, x_hat, engine="torch", **kw)
     b = hybrid_bank(s, t, y, x_hat, engine="numba", **kw)
     assert [e.record for e in a.reanchors if e.cause == "lock"], "the far anchor must lose lock"

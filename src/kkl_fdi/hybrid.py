@@ -318,7 +318,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
                 sigma_w: float = 0.02, sigma_v: float = 0.02, bias_rate: float = 0.05,
                 reanchor_k: float = 8.0, lock_window: float = 1.0, lock_p: float = 1e-4,
                 lead_glr: float = 5.0, start: float | None = None, q_inflation: float = 1.0,
-                settle_p: float | None = None, settle_max: float = 3.0,
+                settle_p: float | None = None, settle_max: float = 3.0, bias_sd: float | None = None,
                 filter: str = "ukf", engine: str = "auto", device=None, jitter: float = 1e-10) -> HybridResult:
     """Run the hybrid bank (module docstring) on records ``y`` (B, T, n_y) or (T, n_y) sampled on ``t``.
 
@@ -334,7 +334,8 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     docstring): the CUSUM of a record runs only once its nominal filter is consistent, at most
     ``settle_max`` after the start or a restart.
     ``sigma_w``, ``sigma_v``: the process and measurement noise levels; ``bias_rate``: the bias
-    random walk; ``filter``: ``"ukf"`` or ``"ekf"``. ``engine``: ``"torch"`` (batched, CPU or CUDA), ``"numba"``
+    random walk, and ``bias_sd`` (> 0; default ``bias_rate`` · √(1 s)) the bias's standard deviation at each
+    anchor; ``filter``: ``"ukf"`` or ``"ekf"``. ``engine``: ``"torch"`` (batched, CPU or CUDA), ``"numba"``
     (the EKF compiled per record, :mod:`kkl_fdi._bank_numba`; the book's own models only) or ``"auto"``: numba
     for the EKF on the CPU where it can run, else torch.
 
@@ -360,6 +361,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         if not settle_p < 1:
             raise ValueError(f"settle_p: must lie in (0, 1), got {settle_p!r}")
     settle_max = _positive("settle_max", settle_max)
+    bias_var0 = bias_rate ** 2 * 1.0 if bias_sd is None else _positive("bias_sd", bias_sd) ** 2
     if filter not in FILTERS:
         raise ValueError(f"filter: unknown filter {filter!r}; choose one of {FILTERS}")
     if engine not in ENGINES:
@@ -418,7 +420,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     dev = default_device(device)
     if compiled and (engine == "numba" or dev.type == "cpu"):
         return _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settle, P_kkl, sigma_v,
-                              sigma_w, bias_rate, q_inflation, reanchor_k, lead_glr, jitter, squeeze)
+                              sigma_w, bias_rate, bias_var0, q_inflation, reanchor_k, lead_glr, jitter, squeeze)
     dd = dict(dtype=torch.float64, device=dev)
     B, T, H, n = y.shape[0], t.size, n_y + 1, n_x + 1
     BH = B * H
@@ -448,7 +450,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     biased = torch.arange(BH, device=dev) % H > 0
     P_anchor = torch.zeros((BH, n, n), **dd)
     P_anchor[:, :n_x, :n_x] = Pk
-    P_anchor[:, n_x, n_x] = choose(biased, bias_rate ** 2 * 1.0, 0.0) + jitter
+    P_anchor[:, n_x, n_x] = choose(biased, bias_var0, 0.0) + jitter
     L_anchor = torch.linalg.cholesky(P_anchor)
     q_bias = choose(biased, bias_rate ** 2, 0.0)
     R_all = sigma_v ** 2 * torch.eye(n_y, **dd).expand(BH, n_y, n_y)
@@ -610,7 +612,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
 
 
 def _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settle, P_kkl, sigma_v, sigma_w,
-                   bias_rate, q_inflation, reanchor_k, lead_glr, jitter, squeeze) -> HybridResult:
+                   bias_rate, bias_var0, q_inflation, reanchor_k, lead_glr, jitter, squeeze) -> HybridResult:
     """:func:`hybrid_bank`'s EKF bank in compiled code (:mod:`kkl_fdi._bank_numba`), on checked inputs."""
     from . import _bank_numba as nb
     code, om, A, kap, pr = nb.model_spec(system)
@@ -624,7 +626,7 @@ def _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settl
     P_anchor = np.zeros((H, n, n))
     P_anchor[:, :n_x, :n_x] = P_kkl
     P_anchor[:, n_x, n_x] = jitter
-    P_anchor[1:, n_x, n_x] += bias_rate ** 2 * 1.0
+    P_anchor[1:, n_x, n_x] += bias_var0
     out = {"glr": np.zeros((B, T, n_y)), "llr": np.zeros((B, T, n_y)), "loglik": np.zeros((B, T, H)),
            "nis": np.zeros((B, T)), "distance": np.zeros((B, T)), "window_nis": np.zeros((B, T)),
            "tested": np.zeros((B, T), dtype=np.int8), "cause": np.zeros((B, T), dtype=np.int8),
@@ -758,6 +760,94 @@ def off_lock(system, x_nominal, x, t, t_from: float, t_until=None) -> np.ndarray
         np.isnan(np.asarray(t_until, dtype=np.float64)), np.inf, np.asarray(t_until, dtype=np.float64))
     inside = (t[None] >= t_from - 1e-9) & (t[None] < until[:, None] - 1e-12)
     return (np.where(inside, err, 0.0) > OFF_LOCK).any(-1)
+
+
+# ------------------------------------------------------------------------------- isolation after an alarm
+def window_isolation(detector, t, y, x_hat, alarms, look: float = 5.0, horizon: float = 2.0, skip: float = 1.0,
+                     bias_sd: float = 1.0, device=None) -> list:
+    """Name the faulty sensor after another detector's alarm with the hybrid's bank on a window around it: the
+    model decides *which* sensor, the fast detector decides *when* (a single-fault hypothesis test, Willsky &
+    Jones 1976, on evidence the KKL residual has lost; issue 24's isolation spread).
+
+    For each record b with an alarm at ``alarms[b]`` (s; None: no alarm), the bank of :func:`hybrid_bank` runs
+    on the window from ``look`` s before the alarm (no earlier than the saved anchor time, the observer's
+    settling) to ``horizon`` s after it, anchored on the KKL estimate ``x_hat[b]`` at the window's start with the
+    saved calibration's anchor covariance, noise level and bank settings (``detector``: a
+    :class:`HybridDetector`), and a wide prior on each bias (``bias_sd``), so that a fault already present at the
+    anchor is a bias its filter can take up. The evidence for "sensor i is biased" against "no fault" is the
+    log-likelihood ratio summed from ``skip`` s after the anchor to the window's end, E_i = Σ_k λ^i_k, the log
+    Bayes factor of the two hypotheses on that span; the sensor of the largest E_i is named at the window's
+    end, or none when every E_i ≤ 0 (no single biased sensor explains the readings better than no fault: the
+    alarm is not a sensor bias the model can see).
+
+    ``t`` (T,) uniform; ``y`` (B, T, n_y) or (T, n_y); ``x_hat`` (B, T, n_x) or (T, n_x), the detector's KKL
+    estimate. Returns, per record, None (no alarm) or a dict: ``sensor`` (1-based, or None), ``time`` (the
+    window's end), ``anchor`` (its start), ``evidence`` (E, list of n_y), ``reanchors`` (restarts in the window).
+    Every problem is refused before any computation, naming the parameter. All windows have the same length,
+    so they run as one batch.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    x_hat = np.asarray(x_hat, dtype=np.float64)
+    if y.ndim == 2:
+        y, x_hat = y[None], x_hat[None]
+    obs = detector.obs
+    n_x, n_y = obs.system.n_x, obs.system.n_y
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError(f"t: expected a 1-d time grid, got shape {t.shape}")
+    dts = np.diff(t)
+    dt = float(np.median(dts))
+    if not np.allclose(dts, dt, rtol=1e-6, atol=0.0):
+        raise ValueError("t: the windows need a uniform time grid (put the record on its nominal grid first)")
+    if y.ndim != 3 or y.shape[1:] != (t.size, n_y):
+        raise ValueError(f"y: expected shape (B, {t.size}, {n_y}), got {y.shape}")
+    if x_hat.shape != (y.shape[0], t.size, n_x):
+        raise ValueError(f"x_hat: expected shape ({y.shape[0]}, {t.size}, {n_x}), got {x_hat.shape}")
+    alarms = list(alarms)
+    if len(alarms) != y.shape[0]:
+        raise ValueError(f"alarms: expected one alarm time (or None) per record, {y.shape[0]}, got {len(alarms)}")
+    look, bias_sd = _positive("look", look), _positive("bias_sd", bias_sd)
+    for name, v in (("horizon", horizon), ("skip", skip)):
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+    if not skip < look + horizon:
+        raise ValueError(f"skip: must be shorter than the window, look + horizon = {look + horizon} s, got {skip}")
+    n = int(round((look + horizon) / dt)) + 1
+    k_first = int(np.searchsorted(t - t[0], float(detector.settings["t_anchor"]) - 1e-6 * dt))
+    if t.size - k_first < n:
+        raise ValueError(f"t: the record has {t.size - k_first} samples from its anchor time (the observer's "
+                         f"settling, {detector.settings['t_anchor']:g} s after its start) on, fewer than one "
+                         f"window of {n}")
+    starts = []
+    for b, ta in enumerate(alarms):
+        if ta is None:
+            starts.append(None)
+            continue
+        ta = float(ta)
+        if not t[0] <= ta <= t[-1]:
+            raise ValueError(f"alarms: record {b}'s alarm at {ta} s lies outside the record [{t[0]}, {t[-1]}] s")
+        k_end = min(int(np.searchsorted(t, ta + horizon - 1e-9 * dt)), t.size - 1)
+        starts.append(min(max(k_end - n + 1, k_first), t.size - n))
+    rows = [b for b, k0 in enumerate(starts) if k0 is not None]
+    out = [None] * len(alarms)
+    if not rows:
+        return out
+    xs = np.stack([x_hat[b, starts[b]:starts[b] + n] for b in rows])
+    if not np.all(np.isfinite(xs[:, 0])):
+        raise ValueError("x_hat: the KKL estimate must be finite at each window's start")
+    ys = np.stack([y[b, starts[b]:starts[b] + n] for b in rows])
+    tw = t[:n] - t[0]
+    st = detector.settings
+    res = hybrid_bank(obs.system, tw, ys, xs, t_anchor=0.0, x0_sd=detector.x0_sd, sigma_w=detector.sigma,
+                      sigma_v=detector.sigma, bias_rate=st["bias_rate"], q_inflation=st.get("q_inflation", 1.0),
+                      reanchor_k=st["reanchor_k"], bias_sd=bias_sd, filter=st.get("filter", "ukf"), device=device)
+    evidence = res.llr[:, int(np.searchsorted(tw, skip - 1e-9 * dt)):].sum(1)
+    for j, b in enumerate(rows):
+        e = evidence[j]
+        out[b] = {"sensor": int(np.argmax(e)) + 1 if e.max() > 0 else None,
+                  "time": float(t[starts[b] + n - 1]), "anchor": float(t[starts[b]]),
+                  "evidence": [float(v) for v in e], "reanchors": int(res.n_reanchors[j])}
+    return out
 
 
 # ------------------------------------------------------------------------------------------ the front door
