@@ -409,3 +409,52 @@ def test_cli_refuses_an_output_it_cannot_write_before_any_compute(model, tmp_pat
         assert main(["detect", str(src), "-o", str(out), "--model", str(path)]) == 2
         err = capsys.readouterr().err
         assert "-o/--output" in err and msg in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("case, faulty, alarm_before", [("a", 4, 10.0), ("e", 3, 6.0)])
+def test_isolate_by_model_names_the_faulty_sensor(tmp_path, capsys, case, faulty, alarm_before):
+    """The Fig. 2 cases through the shipped observer: today's rule isolates healthy neighbours too; the hybrid's
+    bank on the window of the first alarm names the faulty sensor only (case e's alarm comes 3.5 s after the
+    observer settles, so its window starts there and is decided 7 s after it)."""
+    from kkl_fdi.cli import shipped_observer
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    model = str(shipped_observer())
+    assert main(["simulate", "--case", case, "-o", str(src), "--model", model]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(src), "-o", str(out), "--model", model, "--isolate-by-model"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    m = res["model_isolation"]
+    assert res["detected_at"] <= alarm_before and str(faulty) in res["isolated"]
+    assert m["sensor"] == faulty and m["method"] == "hybrid-glr window" and m["alarm"] == res["detected_at"]
+    assert m["window_from"] >= 2.0 and m["at"] == pytest.approx(max(m["alarm"] + 2.0, m["window_from"] + 7.0),
+                                                                abs=0.01)
+    assert max(m["evidence"], key=m["evidence"].get) == str(faulty)
+
+
+def test_isolate_by_model_without_an_alarm_names_nothing(tmp_path, capsys):
+    from kkl_fdi.cli import shipped_observer
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    model = str(shipped_observer())
+    from kkl_fdi.observer import KKLObserver
+    obs = KKLObserver.load(model)
+    rec = simulate_case(obs.system, [], sigma=0.02, seed=3, t_end=12.0, dt=float(obs.meta["dt"]))
+    np.savetxt(src, np.column_stack([rec["t"], rec["y"]]), delimiter=",", header="t,y1,y2,y3,y4,y5", comments="")
+    assert main(["detect", str(src), "-o", str(out), "--model", model, "--isolate-by-model"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["detected_at"] is None and res["model_isolation"] is None
+
+
+def test_isolate_by_model_is_refused_where_it_cannot_run(model, tmp_path, capsys, monkeypatch):
+    from kkl_fdi.cli import shipped_observer
+    path, obs = model
+    src = tmp_path / "in.csv"
+    assert main(["simulate", "--case", "a", "-o", str(src), "--model", str(path), "--t-end", "12"]) == 0
+    capsys.readouterr()
+    for args in (["--model", str(path)],                                     # no hybrid calibration there
+                 ["--model", str(shipped_observer()), "--method", "hybrid-glr"]):
+        assert main(["detect", str(src), "-o", str(tmp_path / "o.csv"), "--isolate-by-model", *args]) == 2
+        assert capsys.readouterr().err.startswith("kkl-fdi: error: --isolate-by-model:")
+        assert not (tmp_path / "o.csv").exists()
+    monkeypatch.setattr("sys.stdin", io.StringIO("t,y1,y2,y3,y4,y5\n"))
+    assert main(["detect", "-", "--model", str(shipped_observer()), "--isolate-by-model"]) == 2
+    assert "--isolate-by-model" in capsys.readouterr().err

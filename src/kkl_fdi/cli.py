@@ -252,9 +252,16 @@ def cmd_detect(a) -> int:
     det = _detector(a)
     obs = det.obs
     if det.method == "hybrid-glr":
+        if a.isolate_by_model:
+            raise CLIError("--isolate-by-model: the hybrid isolates by its model already; give it with paper or "
+                           "cusum-r")
         return _detect_hybrid(a, obs, det)
     if str(a.input) == "-":
+        if a.isolate_by_model:
+            raise CLIError("--isolate-by-model: files only for now (it reads the window around the first alarm "
+                           "again); a live stream ('-') goes without")
         return _detect_stream(a, obs, det)
+    hy = _model_isolator(a, obs) if a.isolate_by_model else None
     p = _input_file(a)
     parquet = _parquet_output(a.output)
     n = obs.system.n_y
@@ -280,10 +287,58 @@ def cmd_detect(a) -> int:
             w.write(np.column_stack([t, res.r, res.dr]),
                     np.column_stack([res.detected, res.isolated, res.missing, res.invalid]))
     summ = _stamped(state.summary(), tmap, grid, unwrap)
+    if hy is not None:
+        summ["model_isolation"] = _isolate_by_model(a, p, obs, hy, state.summary()["detected_at"])
     print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
     _warn_unwrap(summ)
     return 0
+
+
+def _model_isolator(a, obs):
+    """The hybrid of the observer's folder (its saved calibration), for ``--isolate-by-model``; refused, naming the
+    flag, before any compute when the folder has none."""
+    from .fdi import Detector
+    try:
+        return Detector.from_saved(_model_dir(a.model), method="hybrid-glr", obs=obs)
+    except ValueError as e:
+        raise CLIError(f"--isolate-by-model: needs the hybrid's calibration beside the observer ({e})") from None
+
+
+def _isolate_by_model(a, p: Path, obs, hy, alarm):
+    """``--isolate-by-model``: the sensor the hybrid's bank names on the window around the first alarm
+    (:func:`kkl_fdi.hybrid.window_isolation`, its defaults), None without an alarm. The file is read again up to
+    the window's end; the observer starts cold :data:`kkl_fdi.hybrid.HybridDetector`'s anchor time before the
+    window (its settling), so nothing else of the record is needed. Times on the file's stamps. A window that
+    does not fit the record answers ``sensor`` None with the reason, also a warning on stderr."""
+    from .hybrid import window_isolation
+    from .observer import screen
+    if alarm is None:
+        return None
+    look, horizon = 5.0, 2.0
+    settle = float(hy.settings["t_anchor"]) + 0.5     # the observer's settling, and a margin of samples
+    grid, unwrap = _reading(a, obs, str(p))
+    keep, lo, hi = [], None, None
+    for t, tn, y in _records(p, obs, grid, unwrap, a.block):
+        if lo is None:      # an alarm early in the record: the window starts once the observer has settled
+            lo = max(alarm - look - settle, tn[0])
+            hi = max(alarm + horizon, lo + settle + look + horizon) + 0.1
+        m = (tn >= lo - 1e-9) & (tn <= hi)
+        if m.any():
+            keep.append((t[m], tn[m], y[m]))
+        if tn[-1] > hi:
+            break
+    t, tn, y = (np.concatenate([b[i] for b in keep]) for i in range(3))
+    out = {"method": "hybrid-glr window", "alarm": float(t[np.searchsorted(tn, alarm)])}
+    try:
+        x_hat = obs.estimate(tn, screen(y)[0]).x_hat
+        r = window_isolation(hy, tn - tn[0], y, x_hat, [alarm - tn[0]], look=look, horizon=horizon)[0]
+    except ValueError as e:
+        print(f"kkl-fdi: warning: --isolate-by-model named no sensor: {e}", file=sys.stderr)
+        return {**out, "sensor": None, "note": str(e)}
+    at = lambda v: float(t[int(np.argmin(np.abs(tn - tn[0] - v)))])   # noqa: E731 - a window time on the stamps
+    return {**out, "sensor": r["sensor"], "at": at(r["time"]), "window_from": at(r["anchor"]),
+            "evidence": {str(i + 1): round(v, 3) for i, v in enumerate(r["evidence"])}, "reanchors": r["reanchors"]}
 
 
 class _RowWriter:
@@ -712,6 +767,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--lost", type=int, default=LOST_DEFAULT, help="a sensor whose reading is missing (empty or "
                    f"nan) this many times in a row is lost: a fault of that sensor (default {LOST_DEFAULT}; 1: "
                    "every missing reading; 0: off, missing readings are only held and counted)")
+    d.add_argument("--isolate-by-model", action="store_true", help="also name the faulty sensor with the model: "
+                   "the hybrid's filter bank on the window from 5 s before the first alarm to 2 s after it "
+                   "(summary key model_isolation; files only; needs the hybrid's calibration beside the observer). "
+                   "Today's rule isolates every sensor over its threshold, often healthy neighbours too")
     d.set_defaults(fn=cmd_detect)
     s = sub.add_parser("simulate", help="write an input CSV for a Fig. 2 case or a fault specification")
     s.add_argument("--case", help="a Fig. 2 case: a, b, c, d or e")
