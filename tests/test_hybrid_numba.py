@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 import torch
+from test_hybrid import LIN, _one_thread, simulate_linear  # noqa: F401 - _one_thread: the module's autouse fixture
 
 from kkl_fdi import _bank_numba as nb
 from kkl_fdi.hybrid import _ekf_predict, hybrid_bank
@@ -12,14 +13,6 @@ pytestmark = pytest.mark.skipif(nb.njit is None, reason="numba is not installed"
 
 FIELDS = ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "window_nis")
 EXACT = ("cause", "tested", "armed")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_the_compiled_bank_clips_the_nis_as_the_lock_test_does():
@@ -125,7 +118,6 @@ def test_an_engine_that_cannot_run_is_refused_by_name(kw, words):
 
 
 def test_a_system_without_a_compiled_model_is_refused_by_the_numba_engine_and_runs_in_torch():
-    from tests.test_hybrid import LIN, simulate_linear
     t = np.arange(300) * 0.01
     x, y = simulate_linear(LIN, t, np.array([1.0, 0.0, 0.5]), 0.02, 0)
     assert nb.model_spec(LIN) is None and not nb.available(LIN)

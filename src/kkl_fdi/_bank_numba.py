@@ -187,6 +187,22 @@ if njit is not None:
         return nu * b * b * b
 
     @njit(cache=True)
+    def _times_ht(M, out, j, mk, meas):
+        """out[:, :n_y] = M Hᵀ for filter j's H = the valid rows of [C | e_j]: a selection of M's columns (the
+        measured coordinates, plus the bias column for sensor j), 0 for an invalid reading."""
+        n = M.shape[0]
+        nx = n - 1
+        for a in range(n):
+            for r in range(mk.shape[0]):
+                if mk[r]:
+                    v = M[a, meas[r]]
+                    if j == r + 1:
+                        v += M[a, nx]
+                    out[a, r] = v
+                else:
+                    out[a, r] = 0.0
+
+    @njit(cache=True)
     def _update(x, P, j, yk, mk, meas, per_y, sv2, ws2):
         """The linear update of filter j (0 nominal, i: bias on sensor i) with the valid readings ``mk`` of
         sample k, in place; returns (ℓ, NIS, n_valid, ok)."""
@@ -203,15 +219,7 @@ if njit is not None:
             else:
                 nu[r] = 0.0
         # P Hᵀ and S = H P Hᵀ + R, H the valid rows of [C | e_j] (a selection: no products)
-        for a in range(n):
-            for r in range(ny):
-                if mk[r]:
-                    v = P[a, meas[r]]
-                    if j == r + 1:
-                        v += P[a, nx]
-                    PHt[a, r] = v
-                else:
-                    PHt[a, r] = 0.0
+        _times_ht(P, PHt, j, mk, meas)
         for r in range(ny):
             for s_ in range(ny):
                 if mk[r]:
@@ -249,15 +257,7 @@ if njit is not None:
                 for r in range(ny):
                     v -= K[a, r] * PHt[c, r]
                 T[a, c] = v
-        for a in range(n):                 # Amat[:, r] = T Hᵀ (the valid columns of H)
-            for r in range(ny):
-                if mk[r]:
-                    v = T[a, meas[r]]
-                    if j == r + 1:
-                        v += T[a, nx]
-                    Amat[a, r] = v
-                else:
-                    Amat[a, r] = 0.0
+        _times_ht(T, Amat, j, mk, meas)    # Amat[:, :ny] = T Hᵀ
         for a in range(n):
             for c in range(a, n):
                 v = T[a, c]
