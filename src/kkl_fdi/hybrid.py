@@ -778,7 +778,14 @@ def window_isolation(detector, t, y, x_hat, alarms, look: float = 5.0, horizon: 
     log-likelihood ratio summed from ``skip`` s after the anchor to the window's end, E_i = Σ_k λ^i_k, the log
     Bayes factor of the two hypotheses on that span; the sensor of the largest E_i is named at the window's
     end, or none when every E_i ≤ 0 (no single biased sensor explains the readings better than no fault: the
-    alarm is not a sensor bias the model can see).
+    alarm is not a sensor bias the model can see). The evidence of the whole window counts, restarts or not:
+    counting it only after the bank's last restart named no sensor on 69 of the 218 faulty windows of
+    perf/isolation_spread.py (against 1), since a fault present at the anchor often restarts the bank, and its
+    evidence before the restart is the fault's. One blind spot, measured on 100 fault-free windows of the
+    shipped observer: a bank that has not converged, without the lock test noticing (its KKL anchor 2.4 rad off
+    on an unmeasured phase), gave sensors 1, 2 and 3 the evidence 1552, 1533 and 1282, and sensor 1 was named;
+    the other 99 named none. (Naming none when the runner-up is within 2× of the leader removes that one, but
+    names none on 71 of the 218 faulty windows, so it is not done.)
 
     ``t`` (T,) uniform; ``y`` (B, T, n_y) or (T, n_y); ``x_hat`` (B, T, n_x) or (T, n_x), the detector's KKL
     estimate. Returns, per record, None (no alarm) or a dict: ``sensor`` (1-based, or None), ``time`` (the
