@@ -458,3 +458,22 @@ def test_isolate_by_model_is_refused_where_it_cannot_run(model, tmp_path, capsys
     monkeypatch.setattr("sys.stdin", io.StringIO("t,y1,y2,y3,y4,y5\n"))
     assert main(["detect", "-", "--model", str(shipped_observer()), "--isolate-by-model"]) == 2
     assert "--isolate-by-model" in capsys.readouterr().err
+
+
+def test_isolate_by_model_leaves_a_flagged_sensors_alarm_to_the_detector(tmp_path, capsys):
+    """Sensor 2's readings missing from 8 s (lost at the detector's count): that is the first alarm, the
+    sensor's own, and its readings never enter a filter, so the model is not asked, and says why."""
+    from kkl_fdi.cli import shipped_observer
+    from kkl_fdi.observer import KKLObserver
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    model = str(shipped_observer())
+    obs = KKLObserver.load(model)
+    rec = simulate_case(obs.system, [], sigma=0.02, seed=4, t_end=14.0, dt=float(obs.meta["dt"]))
+    y = rec["y"].copy()
+    y[rec["t"] > 8.0, 1] = np.nan
+    np.savetxt(src, np.column_stack([rec["t"], y]), delimiter=",", header="t,y1,y2,y3,y4,y5", comments="")
+    assert main(["detect", str(src), "-o", str(out), "--model", model, "--isolate-by-model"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    m = res["model_isolation"]
+    assert "2" in res["lost"] and res["detected_at"] == res["lost"]["2"]
+    assert m["sensor"] is None and "sensor 2 (lost)" in m["note"]

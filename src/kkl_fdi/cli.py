@@ -288,7 +288,7 @@ def cmd_detect(a) -> int:
                     np.column_stack([res.detected, res.isolated, res.missing, res.invalid]))
     summ = _stamped(state.summary(), tmap, grid, unwrap)
     if hy is not None:
-        summ["model_isolation"] = _isolate_by_model(a, p, obs, hy, state.summary()["detected_at"])
+        summ["model_isolation"] = _isolate_by_model(a, p, obs, hy, state.summary())
     print(json.dumps({**summ, **det.describe()}))
     _warn_missing(summ)
     _warn_unwrap(summ)
@@ -305,16 +305,26 @@ def _model_isolator(a, obs):
         raise CLIError(f"--isolate-by-model: needs the hybrid's calibration beside the observer ({e})") from None
 
 
-def _isolate_by_model(a, p: Path, obs, hy, alarm):
+def _isolate_by_model(a, p: Path, obs, hy, summ):
     """``--isolate-by-model``: the sensor the hybrid's bank names on the window around the first alarm
     (:func:`kkl_fdi.hybrid.window_isolation`, its defaults), None without an alarm. The file is read again up to
     the window's end; the observer starts cold :data:`kkl_fdi.hybrid.HybridDetector`'s anchor time before the
     window (its settling), so nothing else of the record is needed. Times on the file's stamps. A window that
-    does not fit the record answers ``sensor`` None with the reason, also a warning on stderr."""
+    does not fit the record answers ``sensor`` None with the reason, also a warning on stderr. An alarm less
+    than the window's 5 s after the observer has settled gets the window from there, decided later. A first
+    alarm that is a sensor's flagged readings (invalid, frozen or lost, which never enter a filter) is that
+    sensor's, and the model is not asked (``summ``: the detector's summary, on nominal times)."""
     from .hybrid import window_isolation
     from .observer import screen
+    alarm = summ["detected_at"]
     if alarm is None:
         return None
+    flagged = sorted({f"{s} ({key})" for key in ("invalid", "frozen", "lost") for s, v in summ.get(key, {}).items()
+                      if v == alarm})
+    if flagged:
+        return {"method": "hybrid-glr window", "alarm": None, "sensor": None,
+                "note": f"the first alarm is the flagged readings of sensor {', '.join(flagged)}, which never enter "
+                        "a filter: the model names a biased sensor only"}
     look, horizon = 5.0, 2.0
     settle = float(hy.settings["t_anchor"]) + 0.5     # the observer's settling, and a margin of samples
     grid, unwrap = _reading(a, obs, str(p))
