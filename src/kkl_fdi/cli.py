@@ -314,7 +314,7 @@ def _isolate_by_model(a, p: Path, obs, hy, summ):
     than the window's 5 s after the observer has settled gets the window from there, decided later. A first
     alarm that is a sensor's flagged readings (invalid, frozen or lost, which never enter a filter) is that
     sensor's, and the model is not asked (``summ``: the detector's summary, on nominal times)."""
-    from .hybrid import window_isolation
+    from .hybrid import WINDOW_HORIZON, WINDOW_LOOK, window_isolation
     from .observer import screen
     alarm = summ["detected_at"]
     if alarm is None:
@@ -325,7 +325,7 @@ def _isolate_by_model(a, p: Path, obs, hy, summ):
         return {"method": "hybrid-glr window", "alarm": None, "sensor": None,
                 "note": f"the first alarm is the flagged readings of sensor {', '.join(flagged)}, which never enter "
                         "a filter: the model names a biased sensor only"}
-    look, horizon = 5.0, 2.0
+    look, horizon = WINDOW_LOOK, WINDOW_HORIZON
     settle = float(hy.settings["t_anchor"]) + 0.5     # the observer's settling, and a margin of samples
     grid, unwrap = _reading(a, obs, str(p))
     keep, lo, hi = [], None, None

@@ -427,7 +427,7 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
     meas = list(system.measured)
     per = periodic_coordinates(system)
     per_y = torch.as_tensor(per[meas], device=dev)
-    unmeasured = [j for j in range(n_x) if j not in meas] or list(range(n_x))
+    unmeasured = unmeasured_coordinates(system)
     per_u = torch.as_tensor(per[unmeasured], device=dev)
 
     bad = invalid_readings(y)
@@ -597,18 +597,13 @@ def hybrid_bank(system, t, y, x_hat=None, *, t_anchor: float, x0_sd=None, P0=Non
         x_nom[:, k] = x[::H, :n_x]
 
     cause_np = cause.cpu().numpy()
-    events = [Reanchor(int(b), int(k), float(t[k]), CAUSES[int(cause_np[b, k]) - 1])
-              for k, b in sorted((k, b) for b, k in zip(*np.nonzero(cause_np)))]
+    events = _reanchors(cause_np, t)
     out = HybridResult(t=t, anchor=k_a, glr=glr.cpu().numpy(), llr=llr.cpu().numpy(),
                        loglik=loglik.cpu().numpy(), nis=nis_out.cpu().numpy(), distance=dist.cpu().numpy(),
                        x_nominal=x_nom.cpu().numpy(), cause=cause_np, reanchors=events,
                        window_nis=wnis_out.cpu().numpy(), tested=tested_out.cpu().numpy(), start=k_s,
                        armed=armed_out.cpu().numpy())
-    if squeeze:
-        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested",
-                     "armed"):
-            setattr(out, name, getattr(out, name)[0])
-    return out
+    return _squeezed(out) if squeeze else out
 
 
 def _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settle, P_kkl, sigma_v, sigma_w,
@@ -620,7 +615,7 @@ def _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settl
     B, T, H, n = y.shape[0], t.size, n_y + 1, n_x + 1
     meas = np.asarray(system.measured, dtype=np.int64)
     per = periodic_coordinates(system)
-    unmeasured = [j for j in range(n_x) if j not in system.measured] or list(range(n_x))
+    unmeasured = unmeasured_coordinates(system)
     un = np.asarray(unmeasured, dtype=np.int64)
     bad = invalid_readings(y)
     P_anchor = np.zeros((H, n, n))
@@ -639,14 +634,29 @@ def _bank_compiled(system, t, y, x_hat, dts, k_a, k_s, W, S_max, z_lock, z_settl
                 reanchor_k ** 2, lead_glr, out["glr"], out["llr"], out["loglik"], out["nis"], out["distance"],
                 out["window_nis"], out["tested"], out["cause"], out["armed"], out["x_nominal"])
     cause = out.pop("cause")
-    events = [Reanchor(int(b), int(k), float(t[k]), CAUSES[int(cause[b, k]) - 1])
-              for k, b in sorted((k, b) for b, k in zip(*np.nonzero(cause)))]
+    events = _reanchors(cause, t)
     res = HybridResult(t=t, anchor=k_a, cause=cause, reanchors=events, start=k_s, **out)
-    if squeeze:
-        for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested",
-                     "armed"):
-            setattr(res, name, getattr(res, name)[0])
+    return _squeezed(res) if squeeze else res
+
+
+def _reanchors(cause: np.ndarray, t) -> list:
+    """The restarts of ``cause`` (B, T; 0, or 1 + the index in :data:`CAUSES`) as :class:`Reanchor` events in time
+    order."""
+    return [Reanchor(int(b), int(k), float(t[k]), CAUSES[int(cause[b, k]) - 1])
+            for k, b in sorted((k, b) for b, k in zip(*np.nonzero(cause)))]
+
+
+def _squeezed(res: HybridResult) -> HybridResult:
+    """The result of one record given as (T, n_y): its per-record arrays without the batch axis."""
+    for name in ("glr", "llr", "loglik", "nis", "distance", "x_nominal", "cause", "window_nis", "tested", "armed"):
+        setattr(res, name, getattr(res, name)[0])
     return res
+
+
+def unmeasured_coordinates(system) -> list:
+    """The 0-based coordinates the system does not measure (every one when it measures them all): where the lock
+    test compares the filter with the KKL, and where :func:`off_lock` scores the filter."""
+    return [j for j in range(system.n_x) if j not in system.measured] or list(range(system.n_x))
 
 
 def _chi2_quantile(nu, z: float):
@@ -751,7 +761,7 @@ def off_lock(system, x_nominal, x, t, t_from: float, t_until=None) -> np.ndarray
     nominal filter is the wrong model). The truth only scores here; it never enters a bank."""
     from .utils import wrap
     t = np.asarray(t, dtype=np.float64)
-    un = [j for j in range(system.n_x) if j not in system.measured] or list(range(system.n_x))
+    un = unmeasured_coordinates(system)
     per = periodic_coordinates(system)[un]
     e = np.asarray(x_nominal, dtype=np.float64)[..., un] - np.asarray(x, dtype=np.float64)[..., un]
     e[..., per] = wrap(e[..., per])
@@ -763,8 +773,14 @@ def off_lock(system, x_nominal, x, t, t_from: float, t_until=None) -> np.ndarray
 
 
 # ------------------------------------------------------------------------------- isolation after an alarm
-def window_isolation(detector, t, y, x_hat, alarms, look: float = 5.0, horizon: float = 2.0, skip: float = 1.0,
-                     bias_sd: float = 1.0, device=None) -> list:
+#: :func:`window_isolation`'s window: from this many seconds before the alarm ...
+WINDOW_LOOK = 5.0
+#: ... to this many after it (``kkl-fdi detect --isolate-by-model`` uses both).
+WINDOW_HORIZON = 2.0
+
+
+def window_isolation(detector, t, y, x_hat, alarms, look: float = WINDOW_LOOK, horizon: float = WINDOW_HORIZON,
+                     skip: float = 1.0, bias_sd: float = 1.0, device=None) -> list:
     """Name the faulty sensor after another detector's alarm with the hybrid's bank on a window around it: the
     model decides *which* sensor, the fast detector decides *when* (a single-fault hypothesis test, Willsky &
     Jones 1976, on evidence the KKL residual has lost; issue 24's isolation spread).
