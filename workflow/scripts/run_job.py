@@ -43,6 +43,13 @@ def set_threads(n: int) -> None:
 
 
 # ------------------------------------------------------------------------------------ notebooks
+#: How a page's kernel is stopped once its last cell has run: "immediate" kills it. Every output has
+#: arrived by then (nbclient waits for each cell's reply and for the kernel to go idle), the kernel holds
+#: no state worth saving (the package registers no exit handler; its IPython folder is the job's own
+#: scratch), and a graceful stop of a kernel with torch and matplotlib loaded took 1.5 s against 0.1 s.
+KERNEL_SHUTDOWN = "immediate"
+
+
 def run_notebook(job: J.Job, log) -> None:
     import nbformat
     import papermill as pm
@@ -61,7 +68,8 @@ def run_notebook(job: J.Job, log) -> None:
     os.dup2(log.fileno(), 2)      # the kernel's own messages (it inherits fd 2) go to the job's log
     try:
         pm.execute_notebook(str(src), str(out), parameters=params, cwd=str(scratch), kernel_name="python3",
-                            progress_bar=False, request_save_on_cell_execute=False, log_output=False)
+                            progress_bar=False, request_save_on_cell_execute=False, log_output=False,
+                            shutdown_kernel=KERNEL_SHUTDOWN)
     except pm.PapermillExecutionError as e:
         failed = ROOT / J.BUILD / "logs" / f"{job.name}.failed.ipynb"
         if out.exists():
