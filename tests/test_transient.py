@@ -76,5 +76,9 @@ def test_bad_noise_or_window_is_refused_by_name(design):
         TR.check_noise(TR.Noise(np.array([np.nan, 0.0]), np.eye(2), 10))
     with pytest.raises(ValueError, match="e: need"):
         TR.fit_noise(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="e: every record"):
+        TR.fit_noise([np.zeros((30, 5)), np.zeros((30, 4))])
+    rng = np.random.default_rng(0)
+    assert TR.fit_noise([rng.normal(size=(30, 5)), rng.normal(size=(20, 5))]).n == 50   # other lengths pool
     with pytest.raises(ValueError, match="n: must"):
         TR.step_response(design, 0.008, 0)

@@ -11,24 +11,27 @@ then moves by
     b · s_i(j; j₀),    s_i(j; j₀) = e_i − J(z_j) ψ_i(j − j₀),    J(z) = ∂h(T*(z))/∂z        (the signature)
 
 with J the decoder's output Jacobian at the record's own z (:func:`output_jacobian`), recomputed at every
-sample. Right after the onset s_i ≈ e_i: the bias is almost whole in the residual (94–96 %). Within a few
-1/|λ| ≈ 60 ms the filter has followed it and s_i settles to the steady gain, the 1.5–5.5 % that the book's
-limit study measured (notebook 11, "How far from the limit"). A static map of the current residual
-weighs both phases alike; this test weighs each sample by what a step would leave there.
+sample. Right after the onset s_i ≈ e_i: the bias is almost whole in the residual. Within a few
+1/|λ| ≈ 60 ms the filter has followed it and s_i settles to the steady gain, the few percent that the
+book's limit study measured (notebook 11, "How far from the limit"). Measured on the shipped observer at
+eight moments of one noise-free record: at the onset sample 97–99 % of the step is in its own sensor's
+residual; 1.5 s later −10 to +23 %, with the sign of the coupling there. A static map of the current
+residual weighs both phases alike; this test weighs each sample by what a step would leave there.
 
-The statistic is the windowed GLR of Willsky and Jones for a signature of unknown size and onset:
+The statistic is the windowed GLR of Willsky and Jones for a signature of unknown size and onset, each
+hypothesis a change of the residual's mean at its onset (:func:`glr`):
 
     g(j) = max over sensors i and onsets j₀ in (j − W, j] of  N_i(j, j₀)² / D_i(j, j₀),
-    N_i = Σ_{m=j₀}^{j} s_i(m; j₀)ᵀ Σ⁻¹ (e_m − μ),     D_i = Σ_{m=j₀}^{j} s_i(m; j₀)ᵀ Σ⁻¹ s_i(m; j₀),
+    N_i = Σ_{m=j₀}^{j} s_i(m; j₀)ᵀ Σ⁻¹ (e_m − ē),     D_i = Σ_{m=j₀}^{j} s_i(m; j₀)ᵀ Σ⁻¹ s_i(m; j₀) + …,
 
-with μ and Σ the mean and covariance of the fault-free residual (:func:`fit_noise`). The most likely
-(i, j₀) isolates and dates the fault. Cost: W·n_y hypotheses per sample, a few matrix products each.
-The threshold is calibrated on fault-free records, as for every detector of the book.
+with ē the residual's mean just before j₀ and Σ the fault-free residual's covariance (:func:`fit_noise`).
+The most likely (i, j₀) isolates and dates the fault. Cost: W·n_y hypotheses per sample, a few matrix
+products each. The threshold is calibrated on fault-free records, as for every detector of the book.
 
-What it can and cannot do, by construction: a step leaves about b²·Σ_ℓ |s_i(ℓ)|² ≈ 3.7 b² of evidence
-(about 1/(2|λ|δ) samples at nearly full size), so it catches a step of a few σ at once. A slow fault (a
-sigmoid, a drift) has no transient to match: its residual is the steady few percent, and the test sees no
-more of it than the residual does.
+What it can and cannot do, by construction: a unit step leaves Σ_ℓ |s_i(ℓ)|² of evidence over the
+window, 9–16 samples' worth at full size on the shipped observer (0.15 s, at the eight moments above),
+so it catches a step of a few σ at once. A slow fault (a sigmoid, a drift) has no transient to match:
+its residual is the steady few percent, and the test sees no more of it than the residual does.
 
 Measured (``perf/transient.py``: the shipped observer, σ = 0.02, 20-s records decided from 3 s, each
 threshold the largest statistic of 30 fault-free records, a step at an onset in [8, 12] s, 20 records
@@ -46,7 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-#: samples of one block of a long record (a block's signatures are (block + W, W, n_y, n_y) floats: 50 MB)
+#: samples of one block of a long record (a block's signatures are (block + W) · W · n_y² floats: 16 MB for
+#: the shipped observer's 20-sample window)
 BLOCK = 4096
 
 
@@ -125,10 +129,16 @@ def check_noise(noise: Noise) -> Noise:
     return noise
 
 
-def fit_noise(e: np.ndarray) -> Noise:
-    """:class:`Noise` of fault-free signed residuals ``e`` (..., T, n_y), every sample pooled (cut the
-    observer's settling off before)."""
-    flat = np.asarray(e, float).reshape(-1, np.asarray(e).shape[-1])
+def fit_noise(e) -> Noise:
+    """:class:`Noise` of fault-free signed residuals ``e`` (..., T, n_y), or a list of records of any
+    lengths, every sample pooled (cut the observer's settling off before). :func:`glr` uses the
+    covariance; the mean is kept as a check of the calibration (each hypothesis is measured against the
+    residual's own recent mean instead)."""
+    parts = [np.asarray(x, float) for x in e] if isinstance(e, (list, tuple)) else [np.asarray(e, float)]
+    n_y = parts[0].shape[-1]
+    if any(p.shape[-1] != n_y for p in parts):
+        raise ValueError(f"e: every record needs {n_y} sensors, got {sorted({p.shape[-1] for p in parts})}")
+    flat = np.concatenate([p.reshape(-1, n_y) for p in parts])
     if flat.shape[0] < 2 * flat.shape[1] or not np.all(np.isfinite(flat)):
         raise ValueError(f"e: need at least {2 * flat.shape[1]} finite samples of fault-free residual")
     return check_noise(Noise(flat.mean(0), np.cov(flat, rowvar=False), flat.shape[0]))
