@@ -310,4 +310,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    rc = main()
+    # Leave without the interpreter's teardown: every output is written and closed by now (atomic
+    # writes, the log's `with`), and unloading torch, pandas and matplotlib took 0.9-1.2 s of each job.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
