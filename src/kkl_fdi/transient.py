@@ -49,6 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .observer import uniform_dt
+
 #: samples of one block of a long record (a block's signatures are (block + W) · W · n_y² floats: 16 MB for
 #: the shipped observer's 20-sample window)
 BLOCK = 4096
@@ -106,13 +108,6 @@ class Noise:
     mu: np.ndarray
     cov: np.ndarray
     n: int
-
-    def to_dict(self) -> dict:
-        return {"mu": self.mu.tolist(), "cov": self.cov.tolist(), "n": int(self.n)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> Noise:
-        return check_noise(cls(np.asarray(d["mu"], float), np.asarray(d["cov"], float), int(d["n"])))
 
 
 def check_noise(noise: Noise) -> Noise:
@@ -178,7 +173,7 @@ def glr(obs, t, y, noise: Noise, window_s: float = 0.15, ref_s: float = 0.5, sta
     if noise.mu.size != y.shape[1]:
         raise ValueError(f"noise: fitted for {noise.mu.size} sensors, the record has {y.shape[1]}")
     est = obs.estimate(t, y, keep_z=True)
-    dt = float(t[1] - t[0])
+    dt = uniform_dt(t)
     W = max(1, int(round(window_s / dt)))
     M = max(1, int(round(ref_s / dt)))
     psi = step_response(obs.design, dt, W)
