@@ -80,5 +80,10 @@ def test_bad_noise_or_window_is_refused_by_name(design):
         TR.fit_noise([np.zeros((30, 5)), np.zeros((30, 4))])
     rng = np.random.default_rng(0)
     assert TR.fit_noise([rng.normal(size=(30, 5)), rng.normal(size=(20, 5))]).n == 50   # other lengths pool
+    obs = KKLObserver.load(shipped_observer())
+    rec = simulate_case(obs.system, [], sigma=0.02, seed=1, t_end=3.0, dt=obs.meta["dt"])
+    noise = TR.fit_noise(rec["y"] - obs.estimate(rec["t"], rec["y"]).y_hat)
+    with pytest.raises(ValueError, match="start_s, ref_s"):         # never a silent g = 0 on a short record
+        TR.glr(obs, rec["t"], rec["y"], noise, start_s=3.0)
     with pytest.raises(ValueError, match="n: must"):
         TR.step_response(design, 0.008, 0)

@@ -161,7 +161,9 @@ def glr(obs, t, y, noise: Noise, window_s: float = 0.15, ref_s: float = 0.5, sta
     Returns ``g`` (T,), zero before the first onset hypothesised (``start_s`` + ``ref_s``: the
     observer's settling, then the reference), the most likely ``sensor`` (T,) (0-based) and ``lag``
     (T,) (samples since the most likely onset), and the signed residual ``e`` (T, n_y). Long records
-    run in blocks of :data:`BLOCK` samples."""
+    run in blocks of :data:`BLOCK` samples. A record too short for any onset is refused, naming
+    ``start_s`` and ``ref_s``. ``y`` is read on the model's grid and with periodic coordinates unwrapped,
+    as :mod:`kkl_fdi.records` reads files: a wrapped phase is a 2π step, and the test alarms on it."""
     t = np.asarray(t, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     if y.ndim != 2:
@@ -182,6 +184,9 @@ def glr(obs, t, y, noise: Noise, window_s: float = 0.15, ref_s: float = 0.5, sta
     T, n_y = e.shape
     cum = np.concatenate([np.zeros((1, n_y)), np.cumsum(e, axis=0)])
     first = int(np.searchsorted(t, t[0] + start_s - 1e-9)) + M      # the first onset hypothesised
+    if first >= T:      # no onset could be tested: say so, never answer g = 0 ("no fault")
+        raise ValueError(f"start_s, ref_s: the record's {t[-1] - t[0]:.3g} s end before the first onset tested "
+                         f"({start_s:g} s of settling + {ref_s:g} s of reference)")
     g = np.zeros(T)
     sensor = np.zeros(T, dtype=int)
     lag = np.zeros(T, dtype=int)
